@@ -1,0 +1,39 @@
+# The two commands of the README: `make demo` and `make test`. Each creates or refreshes .venv,
+# installs what it needs, then runs. System packages come from here too (apt-get when root).
+
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+EXTRAS := scoring,dev
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test lint system-deps clean
+
+demo: system-deps $(STAMP)
+	$(BIN)/graspnet-planar demo
+
+test: system-deps $(STAMP)
+	$(BIN)/python -m pytest
+
+lint: $(STAMP)
+	$(BIN)/ruff check graspnet_planar benchmark model_zoo tests benchmarks
+
+# open3d needs Debian's libusb-1.0-0 at import time.
+system-deps:
+	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    echo "installing Debian package libusb-1.0-0 (needed by open3d)"; \
+	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0) >/dev/null; \
+	  else \
+	    echo "missing system package: run 'sudo apt-get install -y libusb-1.0-0', then try again" >&2; exit 1; \
+	  fi; \
+	fi
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[$(EXTRAS)]'
+	touch $@
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache
