@@ -1,0 +1,926 @@
+"""Gripper–scene collision: an exact mesh backend (python-fcl) and graspnetAPI's point model.
+
+Both backends answer the same question for a batch of 6-DoF grasps (a :class:`Grasps6D` in the
+scene frame): does the gripper — the two fingers and the palm, plus the approach sweep behind the
+palm when asked — touch the scene (``collision``), and is the space between the fingers free of
+the objects (``empty``)? The gripper is :class:`GripperSpec`'s boxes (see :mod:`graspnet_planar.gripper`
+for the gripper frame: x = approach, y = closing axis, z = x × y, origin = the grasp point).
+
+:class:`MeshCollisionChecker`
+    Exact solid-against-solid tests of the gripper boxes against closed triangle meshes and
+    the table (a half-space or a box). Surface contact is decided by fcl (one BVH per object,
+    built once; one box whose size and pose change per query), containment (a box entirely
+    inside an object touches no surface) by a ray-parity occupancy test of one point of the box,
+    and everything that can be decided in numpy (transforms, the table, AABB and OBB broad
+    phases) is decided there for all grasps at once. Exact up to fcl's tolerance and the float32
+    coordinates of the occupancy test (a point within ~1e-7 m of a surface).
+:class:`PointCollisionChecker`
+    graspnetAPI's evaluation model (``graspnetAPI.utils.eval_utils.collision_detection``):
+    scene points (voxelised object surfaces plus a table slab) against the same boxes with
+    graspnetAPI's strict/non-strict inequalities; empty if fewer than ``empty_threshold`` points
+    lie between the fingers.
+
+fcl and open3d are imported here, when a mesh checker is built; ``import graspnet_planar`` does
+not load them.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+import numpy.typing as npt
+
+from graspnet_planar.errors import GeometryError, GraspArrayError
+from graspnet_planar.grasps import Grasps6D
+from graspnet_planar.gripper import GripperBoxes, GripperSpec
+from graspnet_planar.scoring.scene import CollisionScene, PosedMesh, Table, check_pose
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
+
+__all__ = [
+    "COLLISION_PARTS",
+    "CollisionChecker",
+    "CollisionResult",
+    "MeshCollisionChecker",
+    "PointCollisionChecker",
+    "sample_surface_points",
+    "table_slab_points",
+    "voxel_down_sample",
+]
+
+logger = logging.getLogger(__name__)
+
+#: The gripper parts whose contact with the scene is a collision (the approach sweep is added
+#: when a checker is built with ``approach_sweep=True``).
+COLLISION_PARTS: tuple[str, ...] = ("left_finger", "right_finger", "palm")
+
+#: The point of each box whose occupancy is tested before fcl runs (as fractions of the box's half
+#: extents along the gripper axes). One point of a box decides containment (a box that meets no
+#: surface is entirely inside or entirely outside a closed one), and a point inside an object is
+#: a contact that fcl need not find. Fingers, palm and sweep: the centre. Closing region: a point
+#: 70 % of the way from its centre to the fingertip face, where the grasped object usually is.
+#: Measured on the benchmark scene: these beat other points and more points per box.
+_PART_PROBES: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0),)
+_CLOSING_PROBES: tuple[tuple[float, float, float], ...] = ((0.7, 0.0, 0.0),)
+
+_BoolArray = npt.NDArray[np.bool_]
+_FloatArray = npt.NDArray[np.float64]
+
+
+# ---------------------------------------------------------------------------------------------
+# result type and interface
+
+
+@dataclass(frozen=True, eq=False)
+class CollisionResult:
+    """Per-grasp outcome of a collision check.
+
+    Attributes
+    ----------
+    collision : (n,) bool
+        The gripper (a finger or the palm, and the approach sweep where the checker tests it)
+        touches scene geometry (objects or table).
+    empty : (n,) bool
+        Nothing of the objects lies between the fingers (for :class:`PointCollisionChecker`:
+        fewer than ``empty_threshold`` scene points do).
+    """
+
+    collision: _BoolArray
+    empty: _BoolArray
+
+    def __post_init__(self) -> None:
+        arrays = []
+        for name in ("collision", "empty"):
+            arr = np.array(getattr(self, name), dtype=bool, copy=True)
+            if arr.ndim != 1:
+                raise GraspArrayError(f"CollisionResult.{name} must have shape (n,), got {arr.shape}")
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+            arrays.append(arr)
+        if arrays[0].shape != arrays[1].shape:
+            raise GraspArrayError(
+                f"CollisionResult fields differ in length: collision {arrays[0].shape}, empty {arrays[1].shape}"
+            )
+
+    @property
+    def ok(self) -> _BoolArray:
+        """(n,) bool: neither in collision nor empty."""
+        return ~self.collision & ~self.empty
+
+    def __len__(self) -> int:
+        return int(self.collision.shape[0])
+
+    def __repr__(self) -> str:
+        return (
+            f"CollisionResult(n={len(self)}, collision={int(self.collision.sum())}, "
+            f"empty={int(self.empty.sum())}, ok={int(self.ok.sum())})"
+        )
+
+
+def _no_grasps() -> CollisionResult:
+    return CollisionResult(np.zeros(0, dtype=bool), np.zeros(0, dtype=bool))
+
+
+@runtime_checkable
+class CollisionChecker(Protocol):
+    """Anything that scores a batch of grasps in the frame of its scene."""
+
+    def check(self, grasps: Grasps6D) -> CollisionResult:
+        """Collision and emptiness of each grasp; see :class:`CollisionResult`."""
+        ...
+
+
+def _validated_grasps(grasps: object) -> Grasps6D:
+    if not isinstance(grasps, Grasps6D):
+        raise GraspArrayError(f"check() expects a Grasps6D in the scene frame, got {type(grasps).__name__}")
+    return grasps
+
+
+def _validated_gripper(gripper: object) -> GripperSpec:
+    if not isinstance(gripper, GripperSpec):
+        raise GeometryError(f"gripper must be a GripperSpec, got {type(gripper).__name__}")
+    return gripper
+
+
+# ---------------------------------------------------------------------------------------------
+# small vectorised geometry
+
+
+@dataclass(frozen=True)
+class _WorldBoxes:
+    """One gripper part for a batch of grasps, in the scene frame."""
+
+    center: _FloatArray  # (n, 3) box centres, scene frame
+    half_extent: _FloatArray  # (n, 3) half sides along the gripper's x, y, z
+    aabb_half: _FloatArray  # (n, 3) half sides of the scene-frame AABB
+
+
+def _world_boxes(rotation: _FloatArray, translation: _FloatArray, boxes: GripperBoxes) -> _WorldBoxes:
+    center = translation + np.einsum("nij,nj->ni", rotation, boxes.center)
+    aabb_half = np.einsum("nij,nj->ni", np.abs(rotation), boxes.half_extent)
+    return _WorldBoxes(center, boxes.half_extent, aabb_half)
+
+
+def _quaternions_wxyz(rotation: _FloatArray) -> _FloatArray:
+    """(n, 4) unit quaternions (w, x, y, z) of (n, 3, 3) rotations (Shepperd's method)."""
+    m = rotation
+    n = m.shape[0]
+    trace = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
+    choice = np.argmax(np.stack([trace, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1), axis=1)
+    q = np.empty((n, 4))
+    sel = choice == 0
+    if sel.any():
+        s = np.sqrt(1.0 + trace[sel]) * 2.0
+        r = m[sel]
+        q[sel] = np.stack(
+            [0.25 * s, (r[:, 2, 1] - r[:, 1, 2]) / s, (r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 1, 0] - r[:, 0, 1]) / s],
+            axis=1,
+        )
+    for axis in range(3):
+        sel = choice == axis + 1
+        if not sel.any():
+            continue
+        r = m[sel]
+        i, j, k = axis, (axis + 1) % 3, (axis + 2) % 3
+        s = np.sqrt(1.0 + r[:, i, i] - r[:, j, j] - r[:, k, k]) * 2.0
+        out = np.empty((r.shape[0], 4))
+        out[:, 0] = (r[:, k, j] - r[:, j, k]) / s
+        out[:, 1 + i] = 0.25 * s
+        out[:, 1 + j] = (r[:, j, i] + r[:, i, j]) / s
+        out[:, 1 + k] = (r[:, k, i] + r[:, i, k]) / s
+        q[sel] = out
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _boxes_touch_box(
+    center: _FloatArray,
+    axes: _FloatArray,
+    half_extent: _FloatArray,
+    box_pose: _FloatArray,
+    box_half_extent: _FloatArray,
+) -> _BoolArray:
+    """Separating-axis test of oriented boxes against other oriented boxes (touching counts).
+
+    Parameters
+    ----------
+    center : (n, 3) float
+        Box centres, scene frame.
+    axes : (n, 3, 3) float
+        Box axes as columns, scene frame.
+    half_extent : (n, 3) float
+        Half sides along those axes.
+    box_pose : (4, 4) or (n, 4, 4) float
+        The other box's frame (its centre is the origin) → scene frame: one for all, or one per row.
+    box_half_extent : (3,) or (n, 3) float
+        The other box's half sides.
+
+    Returns
+    -------
+    (n,) bool
+        True where the closed boxes intersect.
+    """
+    n = center.shape[0]
+    pose = np.broadcast_to(box_pose, (n, 4, 4))
+    frame = pose[:, :3, :3]
+    # component-major (3, n) and (3, 3, n) arrays: the per-axis terms below are then contiguous
+    a = np.broadcast_to(box_half_extent, (n, 3)).T
+    b = half_extent.T
+    rel = np.einsum("ni,nij->jn", center - pose[:, :3, 3], frame)  # centres in the other box's frame
+    rot = np.einsum("nji,njk->ikn", frame, axes)  # rot[i, k] = e_i · a_k
+    abs_rot = np.abs(rot) + 1e-12  # guards the cross-product axes of parallel edges
+    # the other box's axes e_i, then this box's axes a_k
+    separated = np.any(np.abs(rel) > a + np.einsum("ikn,kn->in", abs_rot, b), axis=0)
+    separated |= np.any(np.abs(np.einsum("in,ikn->kn", rel, rot)) > b + np.einsum("ikn,in->kn", abs_rot, a), axis=0)
+    # the nine cross products e_i × a_k
+    for i in range(3):
+        i1, i2 = (i + 1) % 3, (i + 2) % 3
+        for k in range(3):
+            k1, k2 = (k + 1) % 3, (k + 2) % 3
+            radius_a = a[i1] * abs_rot[i2, k] + a[i2] * abs_rot[i1, k]
+            radius_b = b[k1] * abs_rot[i, k2] + b[k2] * abs_rot[i, k1]
+            dist = np.abs(rel[i2] * rot[i1, k] - rel[i1] * rot[i2, k])
+            separated |= dist > radius_a + radius_b
+    return ~separated
+
+
+def _bounding_box(vertices: _FloatArray) -> tuple[_FloatArray, _FloatArray]:
+    """An oriented box holding every vertex: principal axes of the vertices, or the AABB if smaller.
+
+    Returns
+    -------
+    pose : (4, 4) float64
+        Box frame (centre at the origin) → the vertices' frame.
+    half_extent : (3,) float64
+        Half sides, grown by a relative 1e-9 so rounding never puts a vertex outside.
+    """
+    frames = [np.eye(3)]
+    if vertices.shape[0] >= 3:
+        _, vectors = np.linalg.eigh(np.cov(vertices.T))
+        if np.linalg.det(vectors) < 0:
+            vectors[:, 2] *= -1
+        frames.append(vectors)
+    boxes = []
+    for frame in frames:
+        local = vertices @ frame
+        low, high = local.min(axis=0), local.max(axis=0)
+        pose = np.eye(4)
+        pose[:3, :3] = frame
+        pose[:3, 3] = frame @ ((low + high) / 2.0)
+        half = (high - low) / 2.0
+        half = half + 1e-9 * (np.abs(local).max() + half) + 1e-12
+        boxes.append((float(np.prod(half)), pose, half))
+    _, pose, half = min(boxes, key=lambda box: box[0])
+    return pose, half
+
+
+def _table_hits(table: Table, rotation: _FloatArray, part: _WorldBoxes) -> _BoolArray:
+    """(n,) bool: the part touches the table (half-space: its lowest corner is at or below the top)."""
+    if table.size is None:
+        normal = table.normal
+        # lowest point of the box along the table normal, relative to the table top
+        proj = np.abs(np.einsum("i,nij->nj", normal, rotation))  # |n · a_j|, (n, 3)
+        lowest = (part.center - table.pose[:3, 3]) @ normal - np.einsum("nj,nj->n", proj, part.half_extent)
+        return lowest <= 0.0
+    size = np.asarray(table.size, dtype=np.float64)
+    box_pose = table.pose @ _translation_matrix((0.0, 0.0, -size[2] / 2.0))
+    return _boxes_touch_box(part.center, rotation, part.half_extent, box_pose, size / 2.0)
+
+
+def _translation_matrix(offset: Sequence[float]) -> _FloatArray:
+    out = np.eye(4)
+    out[:3, 3] = offset
+    return out
+
+
+def _transform_points(points: _FloatArray, pose: _FloatArray) -> _FloatArray:
+    """(m, 3) points moved by a (4, 4) rigid transform."""
+    return points @ pose[:3, :3].T + pose[:3, 3]
+
+
+def _is_closed(faces: npt.NDArray[np.int64]) -> bool:
+    """Every edge is shared by exactly two faces (what ray parity needs; winding does not matter)."""
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return bool(np.all(counts == 2))
+
+
+# ---------------------------------------------------------------------------------------------
+# the exact mesh backend
+
+
+class MeshCollisionChecker:
+    """Exact collision of the gripper boxes with posed watertight meshes and a table.
+
+    Parameters
+    ----------
+    scene : CollisionScene
+        Posed object meshes (scene frame) and an optional table. Meshes should be watertight:
+        surface contact is exact for any triangle soup, but "a part lies entirely inside an
+        object" is decided by ray parity, which needs a closed surface (a warning is logged for
+        an open mesh).
+    gripper : GripperSpec
+        Gripper dimensions; every box comes from :meth:`GripperSpec.boxes`.
+    approach_sweep : bool
+        Also count contact of the approach sweep (the palm's cross-section swept
+        ``gripper.approach_sweep`` metres back from the palm) as a collision.
+
+    Notes
+    -----
+    A part (closed box) collides with an object iff it meets the object's surface or lies inside
+    it. Per part, for all grasps at once where possible:
+
+    1. the table, in numpy (half-space: the box's lowest corner along the table normal is at or
+       below the top; finite table: a separating-axis box–box test);
+    2. a broad phase in numpy: the part's scene-frame AABB against every object's AABB, then
+       (fingers, palm, sweep) a separating-axis test against the object's oriented bounding box
+       (principal axes of its vertices); no overlap → no contact;
+    3. occupancy (batched ray parity with 3 rays, open3d) of one point of the part (the centre;
+       for the closing region a point toward the fingertips, where the object usually is):
+       inside an object → contact. That point also decides containment exactly: a box that
+       meets no surface is either entirely inside or entirely outside a closed surface;
+    4. the remaining (part, object) pairs go to fcl (box against the object's BVH, a surface
+       test), grasp by grasp, stopping at a grasp's first contact.
+
+    Objects are one fcl ``BVHModel`` each, in the scene frame, built once (a per-object BVH lets
+    the broad phase hand fcl only the object a part is near). The gripper is one ``fcl.Box``
+    whose sides and pose are set per query: python-fcl lets a box's sides change in place, so no
+    geometry is built per grasp; a query costs ~2 µs of Python (setters and call) plus the BVH
+    traversal. ``last_stats`` counts the work of the last :meth:`check`.
+
+    A checker holds fcl and open3d objects: it is neither thread-safe nor picklable; build one
+    per scene inside each worker process.
+    """
+
+    def __init__(
+        self,
+        scene: CollisionScene,
+        gripper: GripperSpec = GripperSpec(),  # noqa: B008 - frozen dataclass, safe default
+        *,
+        approach_sweep: bool = False,
+    ) -> None:
+        if not isinstance(scene, CollisionScene):
+            raise GeometryError(f"scene must be a CollisionScene, got {type(scene).__name__}")
+        import fcl
+        import open3d as o3d
+
+        self._gripper = _validated_gripper(gripper)
+        self._approach_sweep = bool(approach_sweep)
+        self._parts = COLLISION_PARTS + (("approach_sweep",) if self._approach_sweep else ())
+        self._table = scene.table
+        self._fcl = fcl
+        tensor: Any = o3d.core.Tensor
+        self._o3d_tensor = tensor
+        self._objects: list[Any] = []
+        self._occupancy: list[Any] = []
+        lows, highs, obb_poses, obb_halves = [], [], [], []
+        for mesh in scene.meshes:
+            vertices = mesh.scene_vertices
+            faces = mesh.faces
+            if not _is_closed(faces):
+                logger.warning(
+                    "mesh of object %d is not watertight: containment (a part entirely inside it) "
+                    "is decided by ray parity and may be wrong",
+                    mesh.object_id,
+                )
+            bvh = fcl.BVHModel()
+            bvh.beginModel(vertices.shape[0], faces.shape[0])
+            bvh.addSubModel(vertices, faces)
+            bvh.endModel()
+            self._objects.append(fcl.CollisionObject(bvh, fcl.Transform()))
+            raycaster = o3d.t.geometry.RaycastingScene()
+            raycaster.add_triangles(tensor(vertices.astype(np.float32)), tensor(faces.astype(np.uint32)))
+            self._occupancy.append(raycaster)
+            used = vertices[np.unique(faces)]
+            lows.append(used.min(axis=0))
+            highs.append(used.max(axis=0))
+            obb_pose, obb_half = _bounding_box(used)
+            obb_poses.append(obb_pose)
+            obb_halves.append(obb_half)
+        self._aabb_low = np.array(lows).reshape(-1, 3)
+        self._aabb_high = np.array(highs).reshape(-1, 3)
+        self._obb_pose = np.array(obb_poses).reshape(-1, 4, 4)
+        self._obb_half = np.array(obb_halves).reshape(-1, 3)
+        self._box = fcl.Box(1.0, 1.0, 1.0)
+        self._box_object = fcl.CollisionObject(self._box, fcl.Transform())
+        self._request = fcl.CollisionRequest(num_max_contacts=1, enable_contact=False)
+        self._result = fcl.CollisionResult()
+        #: counters of the last check() call, for benchmarks and tests
+        self.last_stats: dict[str, int] = {}
+
+    @property
+    def gripper(self) -> GripperSpec:
+        """The gripper the checker tests."""
+        return self._gripper
+
+    @property
+    def approach_sweep(self) -> bool:
+        """Whether contact of the approach sweep counts as a collision."""
+        return self._approach_sweep
+
+    def check(self, grasps: Grasps6D) -> CollisionResult:
+        """Collision and emptiness of each grasp.
+
+        Parameters
+        ----------
+        grasps : Grasps6D
+            n grasps in the scene frame (metres). Only rotation, translation, width and depth are
+            read; the finger height is ``gripper.finger_height``.
+
+        Returns
+        -------
+        CollisionResult
+            ``collision``: a finger, the palm (or the sweep when enabled) touches an object or
+            the table. ``empty``: the closing region neither meets an object's surface nor lies
+            inside an object (the table does not count).
+        """
+        grasps = _validated_grasps(grasps)
+        n = len(grasps)
+        self.last_stats = {"grasps": n, "occupancy_queries": 0, "fcl_calls": 0, "fcl_hits": 0}
+        if n == 0:
+            return _no_grasps()
+        rotation = grasps.rotation
+        boxes = self._gripper.boxes(grasps.width, grasps.depth)
+        parts = [_world_boxes(rotation, grasps.translation, boxes[name]) for name in self._parts]
+        closing = _world_boxes(rotation, grasps.translation, boxes["closing_region"])
+
+        collision = np.zeros(n, dtype=bool)
+        if self._table is not None:
+            for part in parts:
+                collision |= _table_hits(self._table, rotation, part)
+        quaternions = _quaternions_wxyz(rotation)
+        collision |= self._touches_objects(
+            parts, rotation, quaternions, skip=collision, probes=_PART_PROBES, use_obb=True
+        )
+        # the closing region is probed near the fingertips, where the grasped object usually is
+        filled = self._touches_objects(
+            [closing], rotation, quaternions, skip=np.zeros(n, dtype=bool), probes=_CLOSING_PROBES, use_obb=False
+        )
+        return CollisionResult(collision, ~filled)
+
+    # -----------------------------------------------------------------------------------------
+    def _touches_objects(
+        self,
+        parts: list[_WorldBoxes],
+        rotation: _FloatArray,
+        quaternions: _FloatArray,
+        skip: _BoolArray,
+        probes: tuple[tuple[float, float, float], ...],
+        use_obb: bool,
+    ) -> _BoolArray:
+        """(n,) bool: any of the parts meets any object (surface or containment).
+
+        ``probes`` (at least one) are points of each part box, as fractions of its half extents
+        along its axes, whose occupancy is tested before fcl runs: one inside an object is a
+        contact, and any one of them decides containment (a box that meets no surface lies inside
+        an object iff each of its points does). ``use_obb`` adds the oriented-bounding-box
+        broad phase (it pays where many parts pass near objects without touching them).
+        """
+        if not probes:
+            raise ValueError("at least one probe point is needed to decide containment")
+        n = skip.shape[0]
+        hit = np.zeros(n, dtype=bool)
+        n_objects = self._aabb_low.shape[0]
+        if n_objects == 0:
+            return hit
+        # broad phase: (n, parts, objects) AABB overlap, closed intervals
+        low = np.stack([p.center - p.aabb_half for p in parts], axis=1)[:, :, None, :]
+        high = np.stack([p.center + p.aabb_half for p in parts], axis=1)[:, :, None, :]
+        overlap = np.all((low <= self._aabb_high) & (high >= self._aabb_low), axis=3)
+        overlap &= ~skip[:, None, None]
+        gi, pi, oi = np.nonzero(overlap)  # candidate (grasp, part, object) pairs, grasp-major
+        if gi.size == 0:
+            return hit
+        # tighter: the part against the object's oriented bounding box
+        if use_obb:
+            obb = _boxes_touch_box(
+                np.stack([p.center for p in parts], axis=1)[gi, pi],
+                rotation[gi],
+                np.stack([p.half_extent for p in parts], axis=1)[gi, pi],
+                self._obb_pose[oi],
+                self._obb_half[oi],
+            )
+            gi, pi, oi = gi[obb], pi[obb], oi[obb]
+            if gi.size == 0:
+                return hit
+
+        # occupancy of the probe points that lie inside the pair's object AABB, batched per object
+        centers = np.stack([p.center for p in parts], axis=1)  # (n, parts, 3)
+        halves = np.stack([p.half_extent for p in parts], axis=1)  # (n, parts, 3)
+        query_points, query_grasps, query_objects = [], [], []
+        for fraction in probes:
+            if any(fraction):
+                local = halves[gi, pi] * np.asarray(fraction)
+                points = centers[gi, pi] + np.einsum("kij,kj->ki", rotation[gi], local)
+            else:
+                points = centers[gi, pi]
+            inside_aabb = np.all((points >= self._aabb_low[oi]) & (points <= self._aabb_high[oi]), axis=1)
+            query_points.append(points[inside_aabb])
+            query_grasps.append(gi[inside_aabb])
+            query_objects.append(oi[inside_aabb])
+        q_points = np.concatenate(query_points)
+        q_grasps = np.concatenate(query_grasps)
+        q_objects = np.concatenate(query_objects)
+        order = np.argsort(q_objects, kind="stable")
+        bounds = np.searchsorted(q_objects[order], np.arange(n_objects + 1))
+        for obj in range(n_objects):
+            rows = order[bounds[obj] : bounds[obj + 1]]
+            if rows.size == 0:
+                continue
+            query = self._o3d_tensor(np.ascontiguousarray(q_points[rows], dtype=np.float32))
+            inside = self._occupancy[obj].compute_occupancy(query, nthreads=1, nsamples=3).numpy() > 0.5
+            hit[q_grasps[rows[inside]]] = True
+        self.last_stats["occupancy_queries"] += int(q_points.shape[0])
+
+        # narrow phase with fcl for the rest, grasp by grasp, stopping at a grasp's first contact
+        keep = ~hit[gi]
+        gi, pi, oi = gi[keep], pi[keep], oi[keep]
+        if gi.size == 0:
+            return hit
+        # flat lists of floats (nested lists would be many small containers, which wakes the
+        # garbage collector again and again); per-call slices are freed at once
+        sides = np.stack([2.0 * p.half_extent for p in parts], axis=1)[gi, pi].ravel().tolist()
+        quats = quaternions.ravel().tolist()
+        pair_centers = list(centers[gi, pi])  # setTranslation wants an ndarray
+        box, box_object, objects = self._box, self._box_object, self._objects
+        collide, request, result = self._fcl.collide, self._request, self._result
+        done = hit.tolist()
+        calls = hits = 0
+        for k, (g, obj) in enumerate(zip(gi.tolist(), oi.tolist(), strict=True)):
+            if done[g]:
+                continue
+            box.side = sides[3 * k : 3 * k + 3]
+            box_object.setQuatRotation(quats[4 * g : 4 * g + 4])
+            box_object.setTranslation(pair_centers[k])
+            calls += 1
+            if collide(box_object, objects[obj], request, result):
+                done[g] = True
+                hits += 1
+                result.contacts.clear()
+        self.last_stats["fcl_calls"] += calls
+        self.last_stats["fcl_hits"] += hits
+        return np.array(done, dtype=bool)
+
+
+# ---------------------------------------------------------------------------------------------
+# graspnetAPI's point model
+
+
+def table_slab_points(
+    length_x: float = 1.0,
+    length_y: float = 1.0,
+    thickness: float = 0.05,
+    *,
+    offset: Sequence[float] = (-0.5, -0.5, -0.05),
+    grid_size: float = 0.008,
+    pose: npt.ArrayLike | None = None,
+) -> _FloatArray:
+    """The table slab of graspnetAPI's evaluation, as a grid of points.
+
+    Reproduces ``graspnetAPI.utils.eval_utils.create_table_points(lx, ly, lz, dx, dy, dz,
+    grid_size)``: along each axis ``int(length / grid_size)`` evenly spaced samples from 0 to
+    ``length`` inclusive (so the spacing is ``length / (count − 1)``, not ``grid_size``), shifted
+    by ``offset``; points ordered y slowest, then x, then z fastest. graspnetAPI's evaluation uses
+    the defaults: 125 × 125 × 6 = 93,750 points covering x, y ∈ [−0.5, 0.5], z ∈ [−0.05, 0].
+
+    Parameters
+    ----------
+    length_x, length_y, thickness : float
+        Slab size along the table frame's x, y, z, metres.
+    offset : (3,) float
+        Position of the slab's minimum corner in the table frame, metres.
+    grid_size : float
+        Nominal grid spacing, metres.
+    pose : (4, 4) float, optional
+        Table frame → scene frame. Without it the points are in the table frame.
+
+    Returns
+    -------
+    (m, 3) float64
+        Slab points, metres.
+    """
+    lengths = (float(length_x), float(length_y), float(thickness))
+    if not all(math.isfinite(v) and v > 0 for v in (*lengths, float(grid_size))):
+        raise GeometryError(f"table slab lengths and grid_size must be positive, got {lengths} and {grid_size!r}")
+    off = np.asarray(offset, dtype=np.float64)
+    if off.shape != (3,) or not np.all(np.isfinite(off)):
+        raise GeometryError(f"table slab offset must be three finite numbers, got {offset!r}")
+    axes = [np.linspace(0.0, length, int(length / grid_size)) for length in lengths]
+    nx, ny, nz = (a.size for a in axes)
+    # index order (y, x, z) with z fastest, as numpy's meshgrid(x, y, z, indexing='xy') lays it out
+    grid = np.empty((ny, nx, nz, 3))
+    grid[..., 0] = axes[0][None, :, None] + off[0]
+    grid[..., 1] = axes[1][:, None, None] + off[1]
+    grid[..., 2] = axes[2][None, None, :] + off[2]
+    points = grid.reshape(-1, 3)
+    if pose is not None:
+        points = _transform_points(points, check_pose(pose, "table slab"))
+    return points
+
+
+def voxel_down_sample(points: npt.ArrayLike, voxel_size: float) -> _FloatArray:
+    """Average the points of each occupied voxel, as open3d's ``PointCloud.voxel_down_sample``.
+
+    The voxel grid starts half a voxel below the points' minimum corner; a point's voxel is
+    ``floor((p − (min − voxel_size / 2)) / voxel_size)`` per axis, and each occupied voxel gives
+    the mean of its points (summed in input order). open3d returns the voxels in hash order; here
+    they are sorted by voxel index (x slowest), so the output is deterministic.
+
+    Parameters
+    ----------
+    points : (m, 3) float
+        Points, metres.
+    voxel_size : float
+        Voxel side, metres, > 0.
+
+    Returns
+    -------
+    (k, 3) float64
+        One point per occupied voxel.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise GeometryError(f"points must have shape (m, 3), got {pts.shape}")
+    if not (math.isfinite(voxel_size) and voxel_size > 0):
+        raise GeometryError(f"voxel_size must be positive, got {voxel_size!r}")
+    if pts.shape[0] == 0:
+        return np.zeros((0, 3))
+    if not np.all(np.isfinite(pts)):
+        raise GeometryError("points hold NaN or infinity")
+    origin = pts.min(axis=0) - voxel_size * 0.5
+    index = np.floor((pts - origin) / voxel_size).astype(np.int64)
+    _, inverse, counts = np.unique(index, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    sums = np.stack([np.bincount(inverse, weights=pts[:, k], minlength=counts.size) for k in range(3)], axis=1)
+    return sums / counts[:, None]
+
+
+def sample_surface_points(
+    mesh: PosedMesh,
+    spacing: float,
+    rng: np.random.Generator | int = 0,
+) -> _FloatArray:
+    """Points on a mesh's surface in its object frame: the vertices plus area-uniform samples.
+
+    Parameters
+    ----------
+    mesh : PosedMesh
+        The mesh (its pose is not applied).
+    spacing : float
+        Mean distance between samples, metres: ``ceil(area / spacing²)`` samples are drawn.
+    rng : numpy.random.Generator or int
+        Source of randomness (a seed makes a fresh generator).
+
+    Returns
+    -------
+    (k, 3) float64
+        Surface points, object frame, metres.
+    """
+    if not (math.isfinite(spacing) and spacing > 0):
+        raise GeometryError(f"spacing must be positive, got {spacing!r}")
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    tri = mesh.vertices[mesh.faces]  # (f, 3, 3)
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    total = float(area.sum())
+    count = math.ceil(total / spacing**2) if total > 0 else 0
+    if count == 0:
+        return mesh.vertices.copy()
+    face = gen.choice(area.size, size=count, p=area / total)
+    u, v = gen.random(count), gen.random(count)
+    flip = u + v > 1.0
+    u[flip], v[flip] = 1.0 - u[flip], 1.0 - v[flip]
+    t = tri[face]
+    samples = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+    return np.concatenate([mesh.vertices, samples])
+
+
+class PointCollisionChecker:
+    """graspnetAPI's evaluation collision model: scene points against the gripper boxes.
+
+    Each scene point ``p`` is moved into each grasp's gripper frame, ``(p − t) @ R``, giving
+    ``(x, y, z)``; with w = width, D = depth and the gripper's dimensions (graspnetAPI's defaults:
+    finger thickness 0.01, finger height 0.02, finger base 0.02, palm thickness 0.01) a point is in
+
+    ======================  ==================================================================
+    region                  condition (as in ``graspnetAPI.utils.eval_utils.collision_detection``)
+    ======================  ==================================================================
+    every region            ``−height/2 < z < height/2``
+    left finger             ``−base < x < D``  and ``−(w/2 + thickness) < y < −w/2``
+    right finger            ``−base < x < D``  and ``w/2 < y < w/2 + thickness``
+    palm                    ``−(base + palm) < x < −base``  and ``−(w/2 + thickness) < y < w/2 + thickness``
+    closing region (inner)  ``−base < x < D``  and ``−w/2 ≤ y ≤ w/2``
+    approach sweep          ``−(base + palm + sweep) < x < −(base + palm)`` and ``|y| < w/2 + thickness``
+    ======================  ==================================================================
+
+    ``collision``: any point in a finger or the palm (or the sweep, which graspnetAPI does not
+    have, when ``approach_sweep``); ``empty``: fewer than ``empty_threshold`` points in the
+    closing region (graspnetAPI counts table points there too). graspnetAPI ORs ``empty`` into its
+    collision mask; here they stay apart (``CollisionResult.ok`` is the conjunction). The finger
+    height is ``gripper.finger_height``, never the grasp's height column (graspnetAPI also uses a
+    fixed 0.02).
+
+    Parameters
+    ----------
+    points : (m, 3) float
+        Scene points in the scene frame, metres (graspnetAPI: the posed, voxelised model points
+        of every object plus the table slab; see :meth:`from_scene`). graspnetAPI also crops them
+        to the assigned object's bounding box ± 0.05 m before testing; do that crop before
+        building a checker to reproduce it.
+    gripper : GripperSpec
+        Gripper dimensions.
+    approach_sweep : bool
+        Count points in the approach sweep as a collision.
+    empty_threshold : int
+        A grasp is empty if fewer than this many points lie in its closing region (≥ 0;
+        graspnetAPI: 10).
+    chunk_size : int
+        Grasps per batch; memory grows with ``chunk_size`` × the points within a gripper's reach.
+    """
+
+    def __init__(
+        self,
+        points: npt.ArrayLike,
+        gripper: GripperSpec = GripperSpec(),  # noqa: B008 - frozen dataclass, safe default
+        *,
+        approach_sweep: bool = False,
+        empty_threshold: int = 10,
+        chunk_size: int = 512,
+    ) -> None:
+        from scipy.spatial import cKDTree
+
+        pts = np.array(points, dtype=np.float64, copy=True)
+        if pts.size == 0:
+            pts = pts.reshape(0, 3)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise GeometryError(f"points must have shape (m, 3), got {np.shape(points)}")
+        if not np.all(np.isfinite(pts)):
+            raise GeometryError("points hold NaN or infinity")
+        if isinstance(empty_threshold, bool) or int(empty_threshold) != empty_threshold or empty_threshold < 0:
+            raise GeometryError(f"empty_threshold must be a non-negative integer, got {empty_threshold!r}")
+        if isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1:
+            raise GeometryError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+        pts.setflags(write=False)
+        self._points = pts
+        self._gripper = _validated_gripper(gripper)
+        self._approach_sweep = bool(approach_sweep)
+        self._empty_threshold = int(empty_threshold)
+        self._chunk_size = int(chunk_size)
+        self._tree: cKDTree | None = cKDTree(pts) if pts.shape[0] else None
+
+    @property
+    def points(self) -> _FloatArray:
+        """(m, 3) read-only scene points, scene frame, metres."""
+        return self._points
+
+    @classmethod
+    def from_scene(
+        cls,
+        scene: CollisionScene,
+        *,
+        voxel_size: float = 0.008,
+        table_points: bool = True,
+        sample_spacing: float | None = None,
+        rng: np.random.Generator | int = 0,
+        gripper: GripperSpec = GripperSpec(),  # noqa: B008
+        approach_sweep: bool = False,
+        empty_threshold: int = 10,
+        chunk_size: int = 512,
+    ) -> PointCollisionChecker:
+        """A checker on graspnetAPI-style points of a mesh scene.
+
+        Each mesh's surface is sampled densely in its object frame
+        (:func:`sample_surface_points`), voxel-downsampled there (:func:`voxel_down_sample`,
+        like graspnetAPI's ``voxel_sample_points``) and posed into the scene frame. With
+        ``table_points`` and a table in the scene, the table slab (:func:`table_slab_points`)
+        is added, posed by the table's pose: graspnetAPI's 1 m × 1 m × 5 cm slab for a
+        half-space table, the table's own size for a box table.
+
+        Parameters
+        ----------
+        scene : CollisionScene
+            Posed meshes and optional table.
+        voxel_size : float
+            Voxel side of the object points, metres (graspnetAPI: 0.008); also the slab's grid.
+        table_points : bool
+            Add the table slab.
+        sample_spacing : float, optional
+            Mean distance between surface samples before voxelising; default ``voxel_size / 4``.
+        rng : numpy.random.Generator or int
+            Source of randomness for the surface samples.
+        gripper, approach_sweep, empty_threshold, chunk_size
+            As for the constructor.
+        """
+        if not isinstance(scene, CollisionScene):
+            raise GeometryError(f"scene must be a CollisionScene, got {type(scene).__name__}")
+        if not (math.isfinite(voxel_size) and voxel_size > 0):
+            raise GeometryError(f"voxel_size must be positive, got {voxel_size!r}")
+        spacing = voxel_size / 4.0 if sample_spacing is None else float(sample_spacing)
+        gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        clouds = []
+        for mesh in scene.meshes:
+            local = voxel_down_sample(sample_surface_points(mesh, spacing, gen), voxel_size)
+            clouds.append(_transform_points(local, mesh.pose))
+        if table_points and scene.table is not None:
+            if scene.table.size is None:
+                slab = table_slab_points(grid_size=voxel_size, pose=scene.table.pose)
+            else:
+                sx, sy, sz = scene.table.size
+                slab = table_slab_points(
+                    sx, sy, sz, offset=(-sx / 2.0, -sy / 2.0, -sz), grid_size=voxel_size, pose=scene.table.pose
+                )
+            clouds.append(slab)
+        points = np.concatenate(clouds) if clouds else np.zeros((0, 3))
+        return cls(
+            points, gripper, approach_sweep=approach_sweep, empty_threshold=empty_threshold, chunk_size=chunk_size
+        )
+
+    def check(self, grasps: Grasps6D) -> CollisionResult:
+        """Collision and emptiness of each grasp under graspnetAPI's point model.
+
+        Parameters
+        ----------
+        grasps : Grasps6D
+            n grasps in the frame of the points (metres); rotation, translation, width and depth
+            are read.
+
+        Returns
+        -------
+        CollisionResult
+            (n,) ``collision`` and ``empty``.
+        """
+        grasps = _validated_grasps(grasps)
+        n = len(grasps)
+        if n == 0:
+            return _no_grasps()
+        collision = np.zeros(n, dtype=bool)
+        inner = np.zeros(n, dtype=np.int64)
+        if self._tree is not None:
+            for start in range(0, n, self._chunk_size):
+                stop = min(start + self._chunk_size, n)
+                collision[start:stop], inner[start:stop] = self._check_chunk(grasps[start:stop])
+        return CollisionResult(collision, inner < self._empty_threshold)
+
+    def _check_chunk(self, grasps: Grasps6D) -> tuple[_BoolArray, npt.NDArray[np.int64]]:
+        spec = self._gripper
+        n = len(grasps)
+        rotation, translation = grasps.rotation, grasps.translation
+        width, depth = grasps.width, grasps.depth
+        # bounds of every region in the gripper frame, written as graspnetAPI writes them
+        half_height = spec.finger_height / 2.0
+        finger_back = -spec.finger_base
+        palm_back = -(spec.finger_base + spec.palm_thickness)
+        sweep_back = palm_back - spec.approach_sweep
+        inner_y = width / 2.0
+        outer_y = width / 2.0 + spec.finger_thickness
+
+        # candidate points: within the bounding sphere of the gripper's bounding box
+        back = sweep_back if self._approach_sweep else palm_back
+        front = np.maximum(depth, finger_back)
+        center_local = np.zeros((n, 3))
+        center_local[:, 0] = (back + front) / 2.0
+        radius = np.sqrt(((front - back) / 2.0) ** 2 + outer_y**2 + half_height**2)
+        radius = radius * (1.0 + 1e-9) + 1e-12
+        center = translation + np.einsum("nij,nj->ni", rotation, center_local)
+        tree = self._tree
+        if tree is None:
+            return np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
+        neighbours = tree.query_ball_point(center, radius, return_sorted=False)
+        lengths = np.fromiter((len(a) for a in neighbours), dtype=np.int64, count=n)
+        if lengths.sum() == 0:
+            return np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
+        point_index = np.concatenate([np.asarray(a, dtype=np.int64) for a in neighbours])
+        grasp_index = np.repeat(np.arange(n), lengths)
+
+        # (p − t) @ R per (grasp, point) pair, one gripper axis at a time: z first, since every
+        # region lies in the slab |z| < height/2 and most candidates do not
+        rel = self._points[point_index] - translation[grasp_index]
+
+        def coordinate(axis: int) -> _FloatArray:
+            col = rotation[:, :, axis][grasp_index]
+            return rel[:, 0] * col[:, 0] + rel[:, 1] * col[:, 1] + rel[:, 2] * col[:, 2]
+
+        z = coordinate(2)
+        slab = (z > -half_height) & (z < half_height)
+        grasp_index, rel = grasp_index[slab], rel[slab]
+        x, y = coordinate(0), coordinate(1)
+        d = depth[grasp_index]
+        iy = inner_y[grasp_index]
+        oy = outer_y[grasp_index]
+
+        along_fingers = (x > finger_back) & (x < d)
+        left = along_fingers & (y > -oy) & (y < -iy)
+        right = along_fingers & (y < oy) & (y > iy)
+        across = (y > -oy) & (y < oy)
+        palm = (x > palm_back) & (x < finger_back) & across
+        hits = left | right | palm
+        if self._approach_sweep:
+            hits |= (x > sweep_back) & (x < palm_back) & across
+        inside = along_fingers & (y >= -iy) & (y <= iy)
+        collision = np.bincount(grasp_index[hits], minlength=n) > 0
+        inner = np.bincount(grasp_index[inside], minlength=n)
+        return collision, inner
