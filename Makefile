@@ -4,16 +4,21 @@
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
-EXTRAS := scoring,dev
+EXTRAS := scoring,synth,dev
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint system-deps clean
+.PHONY: demo test lint system-deps oracle clean
+
+# graspnetAPI 1.2.11, the reference tool the parity tests compare against, in its own venv
+# (never in .venv: it needs pins the product must not carry). ~50 s and 1.3 GB on 2 cores.
+ORACLE_VENV  := .oracle-venv
+ORACLE_STAMP := $(ORACLE_VENV)/.installed
 
 demo: system-deps $(STAMP)
 	$(BIN)/graspnet-planar demo
 
-test: system-deps $(STAMP)
-	$(BIN)/python -m pytest
+test: system-deps $(STAMP) $(ORACLE_STAMP)
+	GRASPNET_PLANAR_ORACLE=$(CURDIR)/$(ORACLE_VENV)/bin/python $(BIN)/python -m pytest
 
 lint: $(STAMP)
 	$(BIN)/ruff check graspnet_planar benchmark model_zoo tests benchmarks
@@ -35,5 +40,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install -q -e '.[$(EXTRAS)]'
 	touch $@
 
+oracle: system-deps $(ORACLE_STAMP)
+
+# rm first so that changed pins really reinstall (build.sh returns early on a venv that passes its check)
+$(ORACLE_STAMP): oracle/requirements.txt oracle/build.sh
+	rm -rf $(ORACLE_VENV)
+	PYTHON=$(PYTHON) bash oracle/build.sh $(ORACLE_VENV)
+	touch $@
+
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache
+	rm -rf $(VENV) $(ORACLE_VENV) build *.egg-info .pytest_cache

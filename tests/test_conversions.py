@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import random_grasps
+from helpers import random_grasps
 
 from graspnet_planar import (
     CameraIntrinsics,

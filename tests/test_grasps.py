@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import random_grasps, random_rotations
+from helpers import random_grasps, random_rotations
 
 from graspnet_planar import (
     GraspArrayError,

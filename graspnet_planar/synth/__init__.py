@@ -1,0 +1,1 @@
+"""Synthetic GraspNet-layout datasets: objects, scenes, rendering and labels."""

@@ -1,0 +1,873 @@
+"""RGB-D rendering of meshes on a table by ray casting, with a documented depth-sensor noise model.
+
+:func:`render_view` casts one ray per pixel (through the pixel centre, ``(u, v) = (col, row)``,
+``docs/conventions.md``) into one open3d ``RaycastingScene`` that holds every posed object and the
+table top, and returns a :class:`RenderedView`: a shaded sRGB image, a uint16 depth image in the
+camera's ``depth_scale`` units (0 = no reading), a uint8 label image (0 = table and background,
+``object_id + 1`` = object) and the noise-free z-depth in metres. Depth is the camera-frame **z** of
+the first hit, not the length of the ray.
+
+Shading
+-------
+Lambert diffuse plus a constant ambient term and a mild Blinn-Phong highlight, one directional
+light given in the **table** frame (so every view of one scene is lit the same way), with hard
+shadows from one shadow ray per pixel. Object normals are interpolated per corner over faces that
+meet at less than 30° (flat faces stay flat, curved scans look smooth). Object colours are sRGB
+in [0, 1], converted to linear light for shading and back to sRGB for the uint8 image. The table
+top is a procedural wood-plank texture in table coordinates, deterministic in
+``table_texture_seed``. Pixels that hit nothing are a dark grey.
+
+Sensor noise model (:class:`SensorNoise`)
+-----------------------------------------
+With ``noise=None`` the depth image is the clean z-depth rounded to depth units. Otherwise the
+steps below run in this order; every random draw comes from the ``rng`` argument, always over the
+whole image and always in the same order, so the same inputs and generator state give the same
+bytes. The constants of the two presets are plausible choices made to mimic the qualitative
+behaviour of each sensor type; **they are not calibrated** against GraspNet-1Billion's cameras.
+
+1. Lateral noise. Every pixel's ray is re-cast through ``(u + δu, v + δv)`` with δ ~ N(0,
+   ``lateral_sigma_px``²) pixels; the depth that follows is that of the jittered ray (silhouettes
+   become ragged by about a pixel). The label image is never jittered.
+2. Depth-discontinuity band. A pixel is on a discontinuity when the depth range (max − min) over
+   its 3×3 neighbourhood exceeds ``edge_jump_threshold`` (a neighbour that hits nothing counts as
+   an infinite jump); the band is that set dilated by ``edge_band_px − 1`` pixels (about
+   ``2·edge_band_px`` pixels across a silhouette). In the band, a pixel loses its reading with
+   probability ``edge_hole_probability``, or else, with probability ``flying_pixel_probability``,
+   becomes a *mixed* ("flying") pixel whose depth is ``z_min + α·(z_max − z_min)``, α ~ U(0, 1),
+   over its ``(2·edge_band_px + 1)``-pixel square window (a hole if that window sees no return).
+3. Axial noise: ``z ← z + σ(z)·ε`` with
+   ``σ(z) = axial_sigma_constant + axial_sigma_linear·z + axial_sigma_quadratic·z²`` and ε unit
+   Gaussian noise, white or, with ``axial_noise_correlation_px > 0``, blurred by a Gaussian of
+   that many pixels and rescaled back to unit variance (block-matching stereo makes neighbouring
+   pixels err together).
+4. Holes:
+   *stereo occlusion* — with ``stereo_baseline = b > 0`` a surface point must also be visible from
+   a second imager at ``(b, 0, 0)`` in the camera frame (a shadow ray towards it), else no reading:
+   this leaves a hole ``≈ fx·b·(1/z_near − 1/z_far)`` pixels wide on the −u side of every object
+   edge, the side a right-hand second imager cannot see;
+   *grazing angle* — ``|n · r̂| < grazing_cosine_threshold`` for the face normal ``n`` and the unit
+   ray ``r̂``;
+   *range* — ``z`` outside ``[min_range, max_range]``;
+   *dropout* — any pixel with probability ``dropout_probability``.
+5. Quantisation: ``rint(z · depth_scale)`` as uint16; values outside ``[1, 65535]`` become 0.
+6. RGB noise: Gaussian, ``rgb_noise_std`` 8-bit levels per channel, before rounding to uint8.
+
+========================== ====================== ===================== =========================
+parameter                  ``realsense()``        ``kinect()``          effect
+========================== ====================== ===================== =========================
+σ(z) = a0 + a1·z + a2·z²   0.3 mm + 2.5 mm/m²·z²  0.8 mm + 0.7 mm/m·z   σ(0.6 m) ≈ 1.2 / 1.2 mm,
+                                                                        σ(1 m) = 2.8 / 1.5 mm
+axial_noise_correlation_px 1.0                    0.0 (white)
+lateral_sigma_px           0.3                    0.2
+edge_jump_threshold        0.01 m                 0.01 m
+edge_band_px               2                      1
+edge_hole_probability      0.7                    0.25
+flying_pixel_probability   0.0                    0.5
+stereo_baseline            0.05 m                 0.0 (no stereo shadow)
+grazing_cosine_threshold   0.2 (≈ 78.5°)          0.1 (≈ 84°)
+dropout_probability        0.003                  0.001
+min_range, max_range       0.2 m, 6.0 m           0.25 m, 3.0 m
+rgb_noise_std              2.0 levels             1.5 levels
+========================== ====================== ===================== =========================
+
+Why these shapes: an active stereo camera (the RealSense D435 of GraspNet) triangulates, so its
+depth error grows with the square of depth (``σ_z ≈ z²·σ_disparity/(f·b)``; ``a2`` corresponds
+to a disparity error of about 0.12 px at f ≈ 927 px, b = 5 cm), it has occlusion holes beside
+near objects, and block matching blurs and breaks edges. A time-of-flight camera (the Azure
+Kinect) measures phase, so its error is roughly constant with a slow growth in depth and
+smaller at range, it has no stereo shadow, and a pixel that straddles an edge averages two
+returns into a depth between them (flying pixels).
+
+open3d is imported inside :func:`render_view` (and scipy inside the noise steps); importing this
+module needs only numpy.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from graspnet_planar.camera import CameraIntrinsics
+from graspnet_planar.errors import ConfigError, GeometryError
+
+__all__ = ["RenderObject", "RenderedView", "SensorNoise", "render_view", "wood_texture"]
+
+logger = logging.getLogger(__name__)
+
+#: Largest object id whose label ``object_id + 1`` fits in a uint8 label image.
+MAX_OBJECT_ID = 254
+#: Faces meeting at less than this angle share interpolated shading normals.
+SMOOTH_SHADING_CREASE_ANGLE = np.deg2rad(30.0)
+
+_POSE_TOLERANCE = 1e-6
+_AMBIENT = 0.28
+_DIFFUSE = 0.85
+_SPECULAR_OBJECT = 0.12
+_SPECULAR_TABLE = 0.04
+_SHININESS = 40.0
+_BACKGROUND_SRGB = (0.07, 0.07, 0.08)
+_SHADOW_OFFSET = 2e-4  # metres along the normal before a shadow ray starts
+_NO_RETURN_DEPTH = 1e3  # metres; stands in for "no hit" in neighbourhood depth ranges
+_MAX_CORNER_PAIRS = 20_000_000  # above this, a mesh is flat-shaded (pathological vertex valence)
+
+
+# ------------------------------------------------------------------------------------------ inputs
+def _check_pose(pose: npt.ArrayLike, what: str) -> npt.NDArray[np.float64]:
+    p = np.asarray(pose, dtype=np.float64)
+    if p.shape != (4, 4):
+        raise GeometryError(f"{what} must be a 4x4 transform, got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise GeometryError(f"{what} holds NaN or infinity")
+    r = p[:3, :3]
+    if (
+        np.max(np.abs(p[3] - (0.0, 0.0, 0.0, 1.0))) > _POSE_TOLERANCE
+        or np.max(np.abs(r.T @ r - np.eye(3))) > _POSE_TOLERANCE
+        or np.linalg.det(r) < 0
+    ):
+        raise GeometryError(f"{what} must be a rigid transform (proper rotation, last row 0 0 0 1)")
+    return p
+
+
+@dataclass(frozen=True)
+class RenderObject:
+    """One triangle mesh placed in the camera frame.
+
+    Attributes
+    ----------
+    vertices : (v, 3) float64
+        Vertex positions in the object frame, metres.
+    faces : (f, 3) int64
+        Vertex indices of each triangle (any winding; shading faces the camera).
+    pose : (4, 4) float64
+        Rigid transform object → camera (OpenCV camera frame, metres).
+    object_id : int
+        Object id in ``[0, 254]``; the label image holds ``object_id + 1`` on this object.
+    color : (3,) float64
+        Base colour, sRGB in ``[0, 1]``.
+    """
+
+    vertices: npt.NDArray[np.float64]
+    faces: npt.NDArray[np.int64]
+    pose: npt.NDArray[np.float64]
+    object_id: int
+    color: npt.NDArray[np.float64] = field(default_factory=lambda: np.array([0.6, 0.6, 0.6]))
+
+    def __post_init__(self) -> None:
+        vertices = np.asarray(self.vertices, dtype=np.float64)
+        if vertices.ndim != 2 or vertices.shape[1] != 3:
+            raise GeometryError(f"object {self.object_id}: vertices must be (v, 3), got shape {vertices.shape}")
+        if not np.all(np.isfinite(vertices)):
+            raise GeometryError(f"object {self.object_id}: vertices hold NaN or infinity")
+        faces_in = np.asarray(self.faces)
+        if faces_in.ndim != 2 or faces_in.shape[1] != 3 or not (
+            faces_in.size == 0 or np.issubdtype(faces_in.dtype, np.integer)
+        ):
+            raise GeometryError(
+                f"object {self.object_id}: faces must be (f, 3) integers, got {faces_in.dtype} {faces_in.shape}"
+            )
+        faces = faces_in.astype(np.int64)
+        if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+            raise GeometryError(f"object {self.object_id}: face indices outside [0, {len(vertices)})")
+        if not (isinstance(self.object_id, int | np.integer) and 0 <= int(self.object_id) <= MAX_OBJECT_ID):
+            raise GeometryError(f"object_id must be an integer in [0, {MAX_OBJECT_ID}], got {self.object_id!r}")
+        color = np.asarray(self.color, dtype=np.float64)
+        if color.shape != (3,) or not np.all((color >= 0) & (color <= 1)):
+            raise GeometryError(f"object {self.object_id}: color must be 3 sRGB values in [0, 1], got {color}")
+        object.__setattr__(self, "vertices", vertices)
+        object.__setattr__(self, "faces", faces)
+        object.__setattr__(self, "pose", _check_pose(self.pose, f"object {self.object_id}: pose"))
+        object.__setattr__(self, "object_id", int(self.object_id))
+        object.__setattr__(self, "color", color)
+
+
+@dataclass(frozen=True)
+class RenderedView:
+    """One rendered RGB-D frame.
+
+    Attributes
+    ----------
+    rgb : (H, W, 3) uint8
+        sRGB colour image.
+    depth : (H, W) uint16
+        Camera-frame z in the camera's ``depth_scale`` units per metre (GraspNet: millimetres);
+        0 = no reading. Noisy when rendered with a :class:`SensorNoise`.
+    label : (H, W) uint8
+        0 for the table and the background, ``object_id + 1`` on each object (noise-free).
+    clean_depth : (H, W) float32
+        Noise-free camera-frame z of the first hit, metres; ``inf`` where the ray hits nothing.
+    """
+
+    rgb: npt.NDArray[np.uint8]
+    depth: npt.NDArray[np.uint16]
+    label: npt.NDArray[np.uint8]
+    clean_depth: npt.NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Parameters of the depth-sensor noise model (see the module docstring for the steps).
+
+    Every length is in metres. The presets are plausible, uncalibrated choices.
+
+    Attributes
+    ----------
+    axial_sigma_constant, axial_sigma_linear, axial_sigma_quadratic : float
+        ``σ(z) = a0 + a1·z + a2·z²`` of the axial (depth) noise; m, m/m, m/m².
+    axial_noise_correlation_px : float
+        Gaussian correlation length of the axial noise, pixels (0 = independent pixels).
+    lateral_sigma_px : float
+        Standard deviation of the per-pixel ray jitter, pixels.
+    edge_jump_threshold : float
+        Depth range over a 3×3 neighbourhood above which a pixel is on a discontinuity, m.
+    edge_band_px : int
+        Half-width of the band around discontinuities where edge effects happen, pixels (0 = none).
+    edge_hole_probability : float
+        Probability that a band pixel has no reading.
+    flying_pixel_probability : float
+        Probability that a band pixel (not a hole) takes a depth mixed between its neighbours'.
+    stereo_baseline : float
+        Offset of the second imager along camera +x, m (0 = no stereo occlusion).
+    grazing_cosine_threshold : float
+        No reading where ``|normal · unit ray|`` is below this.
+    dropout_probability : float
+        Probability that any pixel has no reading.
+    min_range, max_range : float
+        Depths outside ``[min_range, max_range]`` have no reading, m.
+    rgb_noise_std : float
+        Gaussian noise added to the colour image, 8-bit levels.
+    name : str
+        Label of the preset, not used in computations.
+    """
+
+    axial_sigma_constant: float
+    axial_sigma_linear: float
+    axial_sigma_quadratic: float
+    axial_noise_correlation_px: float = 0.0
+    lateral_sigma_px: float = 0.0
+    edge_jump_threshold: float = 0.01
+    edge_band_px: int = 1
+    edge_hole_probability: float = 0.0
+    flying_pixel_probability: float = 0.0
+    stereo_baseline: float = 0.0
+    grazing_cosine_threshold: float = 0.0
+    dropout_probability: float = 0.0
+    min_range: float = 0.0
+    max_range: float = np.inf
+    rgb_noise_std: float = 0.0
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        nonnegative = (
+            "axial_sigma_constant",
+            "axial_sigma_linear",
+            "axial_sigma_quadratic",
+            "axial_noise_correlation_px",
+            "lateral_sigma_px",
+            "edge_jump_threshold",
+            "stereo_baseline",
+            "min_range",
+            "rgb_noise_std",
+        )
+        for key in nonnegative:
+            value = float(getattr(self, key))
+            if not (np.isfinite(value) and value >= 0):
+                raise ConfigError(f"SensorNoise.{key} must be finite and >= 0, got {value!r}")
+        for key in ("edge_hole_probability", "flying_pixel_probability", "dropout_probability",
+                    "grazing_cosine_threshold"):
+            value = float(getattr(self, key))
+            if not 0 <= value <= 1:
+                raise ConfigError(f"SensorNoise.{key} must be in [0, 1], got {value!r}")
+        if self.edge_hole_probability + self.flying_pixel_probability > 1:
+            raise ConfigError("SensorNoise: edge_hole_probability + flying_pixel_probability must be <= 1")
+        if int(self.edge_band_px) != self.edge_band_px or self.edge_band_px < 0:
+            raise ConfigError(f"SensorNoise.edge_band_px must be an integer >= 0, got {self.edge_band_px!r}")
+        if not float(self.max_range) > float(self.min_range):
+            raise ConfigError(f"SensorNoise: max_range ({self.max_range}) must exceed min_range ({self.min_range})")
+
+    @classmethod
+    def realsense(cls) -> SensorNoise:
+        """Active-stereo camera (GraspNet's RealSense D435): σ ∝ z², stereo shadows, ragged edges."""
+        return cls(
+            axial_sigma_constant=0.3e-3,
+            axial_sigma_linear=0.0,
+            axial_sigma_quadratic=2.5e-3,
+            axial_noise_correlation_px=1.0,
+            lateral_sigma_px=0.3,
+            edge_jump_threshold=0.01,
+            edge_band_px=2,
+            edge_hole_probability=0.7,
+            flying_pixel_probability=0.0,
+            stereo_baseline=0.05,
+            grazing_cosine_threshold=0.2,
+            dropout_probability=0.003,
+            min_range=0.2,
+            max_range=6.0,
+            rgb_noise_std=2.0,
+            name="realsense",
+        )
+
+    @classmethod
+    def kinect(cls) -> SensorNoise:
+        """Time-of-flight camera (GraspNet's Azure Kinect): small, slowly growing σ, flying pixels."""
+        return cls(
+            axial_sigma_constant=0.8e-3,
+            axial_sigma_linear=0.7e-3,
+            axial_sigma_quadratic=0.0,
+            axial_noise_correlation_px=0.0,
+            lateral_sigma_px=0.2,
+            edge_jump_threshold=0.01,
+            edge_band_px=1,
+            edge_hole_probability=0.25,
+            flying_pixel_probability=0.5,
+            stereo_baseline=0.0,
+            grazing_cosine_threshold=0.1,
+            dropout_probability=0.001,
+            min_range=0.25,
+            max_range=3.0,
+            rgb_noise_std=1.5,
+            name="kinect",
+        )
+
+    @classmethod
+    def preset(cls, camera: str) -> SensorNoise:
+        """The preset of ``"realsense"`` or ``"kinect"`` (the names of :meth:`CameraIntrinsics.preset`)."""
+        presets = {"realsense": cls.realsense, "kinect": cls.kinect}
+        try:
+            return presets[camera]()
+        except KeyError:
+            raise ConfigError(f"unknown camera {camera!r}; expected one of {sorted(presets)}") from None
+
+    def axial_sigma(self, depth: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Standard deviation of the axial noise at camera-frame depth ``depth``.
+
+        Parameters
+        ----------
+        depth : (...) float
+            Camera-frame z, metres.
+
+        Returns
+        -------
+        (...) float64
+            σ(z), metres.
+        """
+        z = np.asarray(depth, dtype=np.float64)
+        return self.axial_sigma_constant + self.axial_sigma_linear * z + self.axial_sigma_quadratic * z * z
+
+
+# ---------------------------------------------------------------------------------------- helpers
+def _srgb_to_linear(c: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+def _linear_to_srgb(c: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+    c = np.clip(c, 0.0, 1.0)
+    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * np.power(c, 1.0 / 2.4) - 0.055)
+
+
+_SRGB_LUT_SIZE = 1 << 14
+_SRGB_LUT = (_linear_to_srgb(np.linspace(0.0, 1.0, _SRGB_LUT_SIZE)) * 255.0).astype(np.float32)
+
+
+def _encode_srgb255(linear: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
+    """Linear [0, 1] → sRGB 0..255 (float32) through a 16384-entry table (error < 0.3 levels)."""
+    index = np.rint(np.clip(linear, 0.0, 1.0) * (_SRGB_LUT_SIZE - 1)).astype(np.int32)
+    return _SRGB_LUT.take(index)
+
+
+def _face_normals(vertices: npt.NDArray[np.float64], faces: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
+    """(f, 3) unit face normals (right-hand winding); degenerate faces get (0, 0, 1)."""
+    v0, v1, v2 = (vertices[faces[:, k]] for k in range(3))
+    n = np.cross(v1 - v0, v2 - v0)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    out = np.tile([0.0, 0.0, 1.0], (len(faces), 1))
+    good = length[:, 0] > 0
+    out[good] = n[good] / length[good]
+    return out
+
+
+def _corner_normals(
+    vertices: npt.NDArray[np.float64], faces: npt.NDArray[np.int64], face_normals: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
+    """(f, 3, 3) unit shading normals per face corner.
+
+    The normal at corner ``k`` of face ``i`` is the corner-angle-weighted mean of the normals of
+    the faces around that vertex whose normal is within :data:`SMOOTH_SHADING_CREASE_ANGLE` of
+    face ``i``'s (face ``i`` itself included), so flat faces keep their own normal and curved
+    surfaces shade smoothly.
+    """
+    n_faces = len(faces)
+    flat = np.repeat(face_normals[:, None, :], 3, axis=1)
+    if n_faces == 0:
+        return flat
+    corner_vertex = faces.reshape(-1)
+    corner_face = np.repeat(np.arange(n_faces), 3)
+    # interior angle of each corner
+    p = vertices[faces]  # (f, 3, 3)
+    e1 = np.roll(p, -1, axis=1) - p
+    e2 = np.roll(p, 1, axis=1) - p
+    l1 = np.linalg.norm(e1, axis=2)
+    l2 = np.linalg.norm(e2, axis=2)
+    denom = l1 * l2
+    cos_angle = np.divide(np.einsum("fkc,fkc->fk", e1, e2), denom, out=np.ones_like(denom), where=denom > 0)
+    corner_angle = np.arccos(np.clip(cos_angle, -1.0, 1.0)).reshape(-1)
+
+    order = np.argsort(corner_vertex, kind="stable")
+    sorted_vertex = corner_vertex[order]
+    starts = np.flatnonzero(np.r_[True, sorted_vertex[1:] != sorted_vertex[:-1]])
+    sizes = np.diff(np.r_[starts, len(sorted_vertex)])
+    group_of_sorted = np.repeat(np.arange(len(starts)), sizes)
+    partner_count = sizes[group_of_sorted]  # for each sorted corner, the corners sharing its vertex
+    total = int(partner_count.sum())
+    if total > _MAX_CORNER_PAIRS:
+        logger.debug("flat shading a mesh with %d corner pairs", total)
+        return flat
+    rows = np.repeat(np.arange(len(order)), partner_count)  # sorted corner index
+    first = np.repeat(np.cumsum(partner_count) - partner_count, partner_count)
+    cols = starts[group_of_sorted[rows]] + (np.arange(total) - first)
+    corner_a = order[rows]
+    corner_b = order[cols]
+    na = face_normals[corner_face[corner_a]]
+    nb = face_normals[corner_face[corner_b]]
+    keep = np.einsum("ij,ij->i", na, nb) >= np.cos(SMOOTH_SHADING_CREASE_ANGLE)
+    corner_a, corner_b, nb = corner_a[keep], corner_b[keep], nb[keep]
+    weight = corner_angle[corner_b]
+    n_corners = 3 * n_faces
+    summed = np.stack(
+        [np.bincount(corner_a, weights=weight * nb[:, k], minlength=n_corners) for k in range(3)], axis=1
+    )
+    length = np.linalg.norm(summed, axis=1, keepdims=True)
+    result = flat.reshape(-1, 3).copy()
+    good = length[:, 0] > 1e-12
+    result[good] = summed[good] / length[good]
+    return result.reshape(n_faces, 3, 3)
+
+
+def _value_noise(lattice: npt.NDArray[np.float32], x: npt.NDArray[Any], y: npt.NDArray[Any]) -> Any:
+    """Smooth periodic value noise in [0, 1] (float32) at lattice coordinates ``(x, y)``.
+
+    ``lattice`` is a square grid whose side is a power of two; the noise repeats with that period.
+    """
+    n = lattice.shape[0]
+    flat = lattice.ravel()
+    xf = np.floor(x)
+    yf = np.floor(y)
+    tx = (x - xf).astype(np.float32)
+    ty = (y - yf).astype(np.float32)
+    tx = tx * tx * (3.0 - 2.0 * tx)
+    ty = ty * ty * (3.0 - 2.0 * ty)
+    i0 = xf.astype(np.int64) & (n - 1)
+    j0 = yf.astype(np.int64) & (n - 1)
+    i1 = ((i0 + 1) & (n - 1)) * n
+    j1 = (j0 + 1) & (n - 1)
+    i0 *= n
+    a00 = flat.take(i0 + j0)
+    a10 = flat.take(i1 + j0)
+    a01 = flat.take(i0 + j1)
+    a11 = flat.take(i1 + j1)
+    a = a00 + tx * (a10 - a00)
+    b = a01 + tx * (a11 - a01)
+    return a + ty * (b - a)
+
+
+def _fbm(lattice: npt.NDArray[np.float32], x: npt.NDArray[Any], y: npt.NDArray[Any], octaves: int) -> Any:
+    total = np.zeros(x.shape, dtype=np.float32)
+    amplitude, norm = 1.0, 0.0  # python floats; cast per octave so that the sum stays float32
+    for octave in range(octaves):
+        scale = 2.0**octave
+        total += np.float32(amplitude) * _value_noise(
+            lattice, x * np.float32(scale) + np.float32(17.3 * octave), y * np.float32(scale) + np.float32(31.7 * octave)
+        )
+        norm += amplitude
+        amplitude *= 0.5
+    return total / np.float32(norm)
+
+
+def wood_texture(points: npt.ArrayLike, seed: int) -> npt.NDArray[np.float32]:
+    """Procedural wood-plank albedo at table-frame points.
+
+    Planks 12 cm wide run along table x; each has its own tint and grain offset; the grain is a
+    ring pattern warped by low-frequency value noise, with fine streaks along the plank, broad
+    blotches and dark gaps between planks. Deterministic in ``seed``; float32 arithmetic.
+
+    Parameters
+    ----------
+    points : (n, 2) or (n, 3) float
+        Table-frame points (only x and y are used), metres.
+    seed : int
+        Texture seed.
+
+    Returns
+    -------
+    (n, 3) float32
+        Albedo in linear RGB, [0, 1].
+    """
+    xy = np.asarray(points)
+    x = xy[:, 0].astype(np.float32)
+    y = xy[:, 1].astype(np.float32)
+    rng = np.random.default_rng(seed)
+    lattices = rng.random((3, 64, 64), dtype=np.float32)
+    plank_params = rng.random((256, 3), dtype=np.float32)
+    plank_width = np.float32(0.12)
+    plank_float = np.floor(y / plank_width)
+    plank = plank_float.astype(np.int64)
+    params = plank_params[plank & 255]
+    across = y - plank_float * plank_width  # metres from the plank's lower edge
+    along = x + params[:, 0] * np.float32(3.0)  # each plank shows a different stretch of the tree
+    warp = _fbm(lattices[0], along * np.float32(3.0), across * np.float32(3.0) + plank_float * np.float32(5.0), 2)
+    ring_frequency = np.float32(45.0) + np.float32(20.0) * params[:, 1]
+    rings = np.sin(np.float32(2 * np.pi) * (across * ring_frequency + np.float32(5.0) * warp + np.float32(0.8) * along))
+    grain = (np.float32(0.5) + np.float32(0.5) * rings) ** 3
+    streaks = _value_noise(lattices[1], along * np.float32(6.0), across * np.float32(260.0))
+    blotches = _value_noise(lattices[2], along * np.float32(2.0), across * np.float32(8.0) + plank_float)
+    mix = np.clip(
+        np.float32(0.45) * grain + np.float32(0.45) * streaks + np.float32(0.25) * (blotches - np.float32(0.5)), 0, 1
+    )
+    light = _srgb_to_linear(np.array([0.74, 0.55, 0.36])).astype(np.float32)
+    dark = _srgb_to_linear(np.array([0.45, 0.29, 0.16])).astype(np.float32)
+    albedo = light + mix[:, None] * (dark - light)
+    albedo *= (np.float32(0.85) + np.float32(0.3) * params[:, 2])[:, None]
+    gap = np.minimum(across, plank_width - across) < np.float32(0.0012)
+    albedo[gap] *= np.float32(0.35)
+    return np.clip(albedo, 0.0, 1.0)
+
+
+def _separable_gaussian_unit_noise(white: npt.NDArray[np.float64], sigma_px: float) -> npt.NDArray[np.float64]:
+    """Blur unit white noise by a Gaussian of ``sigma_px`` pixels and rescale to unit variance."""
+    from scipy.ndimage import correlate1d
+
+    radius = max(1, int(np.ceil(3.0 * sigma_px)))
+    offsets = np.arange(-radius, radius + 1, dtype=np.float64)
+    kernel = np.exp(-0.5 * (offsets / sigma_px) ** 2)
+    kernel /= kernel.sum()
+    blurred = correlate1d(correlate1d(white, kernel, axis=0, mode="reflect"), kernel, axis=1, mode="reflect")
+    # the 2-D kernel is the outer product, so its squared norm is (Σ k²)² and the std is Σ k²
+    return blurred / float(np.sum(kernel * kernel))
+
+
+class _Scene:
+    """The posed triangles of one render, in one RaycastingScene, with per-face shading data."""
+
+    def __init__(self, objects: Sequence[RenderObject], table_pose: npt.NDArray[np.float64],
+                 table_size: tuple[float, float]) -> None:
+        import open3d as o3d
+
+        self.o3d = o3d
+        self.scene = o3d.t.geometry.RaycastingScene()
+        face_normals: list[npt.NDArray[np.float64]] = []
+        corner_normals: list[npt.NDArray[np.float64]] = []
+        labels: list[int] = []
+        colors: list[npt.NDArray[np.float64]] = []
+        offsets: list[int] = []
+        n_total = 0
+
+        def add(vertices_cam: npt.NDArray[np.float64], faces: npt.NDArray[np.int64],
+                normals: npt.NDArray[np.float64], corners: npt.NDArray[np.float64],
+                label: int, color: npt.NDArray[np.float64]) -> None:
+            nonlocal n_total
+            geometry_id = self.scene.add_triangles(
+                np.ascontiguousarray(vertices_cam, dtype=np.float32), np.ascontiguousarray(faces, dtype=np.uint32)
+            )
+            if geometry_id != len(offsets):
+                raise GeometryError(f"open3d returned geometry id {geometry_id}, expected {len(offsets)}")
+            offsets.append(n_total)
+            n_total += len(faces)
+            face_normals.append(normals)
+            corner_normals.append(corners)
+            labels.append(label)
+            colors.append(color)
+
+        sx, sy = table_size
+        table_vertices = np.array([[-sx / 2, -sy / 2, 0.0], [sx / 2, -sy / 2, 0.0], [sx / 2, sy / 2, 0.0],
+                                   [-sx / 2, sy / 2, 0.0]])
+        table_faces = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int64)
+        rotation = table_pose[:3, :3]
+        table_cam = table_vertices @ rotation.T + table_pose[:3, 3]
+        table_normal = np.tile(rotation[:, 2], (2, 1))
+        add(table_cam, table_faces, table_normal, np.repeat(table_normal[:, None, :], 3, axis=1), 0, np.zeros(3))
+        self.table_geometry = 0
+        for obj in objects:
+            if len(obj.faces) == 0:
+                continue
+            rotation = obj.pose[:3, :3]
+            normals_obj = _face_normals(obj.vertices, obj.faces)
+            corners_obj = _corner_normals(obj.vertices, obj.faces, normals_obj)
+            add(obj.vertices @ rotation.T + obj.pose[:3, 3], obj.faces, normals_obj @ rotation.T,
+                corners_obj @ rotation.T, obj.object_id + 1, _srgb_to_linear(obj.color))
+        self.face_offset = np.asarray(offsets, dtype=np.int64)
+        self.face_normals = np.concatenate(face_normals).astype(np.float32)
+        self.corner_normals = np.concatenate(corner_normals).astype(np.float32)
+        self.geometry_label = np.asarray(labels, dtype=np.uint8)
+        self.geometry_color = np.asarray(colors, dtype=np.float32)
+
+    def cast(self, directions: npt.NDArray[np.float64]) -> dict[str, npt.NDArray[Any]]:
+        """Cast rays from the camera centre; returns hit mask, z, global face index, uvs, geometry."""
+        rays = np.zeros((len(directions), 6), dtype=np.float32)
+        rays[:, 3:] = directions
+        result = self.scene.cast_rays(self.o3d.core.Tensor(rays))
+        t_hit = result["t_hit"].numpy()
+        geometry = result["geometry_ids"].numpy()
+        hit = np.isfinite(t_hit) & (geometry != self.o3d.t.geometry.RaycastingScene.INVALID_ID)
+        face = np.zeros(len(directions), dtype=np.int64)
+        face[hit] = self.face_offset[geometry[hit].astype(np.int64)] + result["primitive_ids"].numpy()[hit]
+        geometry_index = np.where(hit, geometry, 0).astype(np.int64)
+        return {
+            "hit": hit,
+            # directions have z = 1, so the ray parameter is the camera-frame z
+            "z": np.where(hit, t_hit, np.inf).astype(np.float32),
+            "face": face,
+            "uv": result["primitive_uvs"].numpy(),
+            "geometry": geometry_index,
+        }
+
+    def occluded(self, origins: npt.NDArray[np.float64], directions: npt.NDArray[np.float64],
+                 tfar: float) -> npt.NDArray[np.bool_]:
+        """Whether anything lies on each segment ``origin + t·direction``, ``0 < t < tfar``."""
+        if len(origins) == 0:
+            return np.zeros(0, dtype=bool)
+        rays = np.concatenate([origins, directions], axis=1).astype(np.float32)
+        return self.scene.test_occlusions(self.o3d.core.Tensor(rays), tnear=0.0, tfar=tfar).numpy().astype(bool)
+
+
+def _pixel_directions(camera: CameraIntrinsics, du: Any = 0.0, dv: Any = 0.0) -> npt.NDArray[np.float64]:
+    """(H·W, 3) ray directions with z = 1 through pixel centres (row-major), optionally jittered."""
+    rows, cols = np.meshgrid(np.arange(camera.height, dtype=np.float64), np.arange(camera.width, dtype=np.float64),
+                             indexing="ij")
+    directions = np.empty((camera.height * camera.width, 3), dtype=np.float64)
+    directions[:, 0] = ((cols + du).reshape(-1) - camera.cx) / camera.fx
+    directions[:, 1] = ((rows + dv).reshape(-1) - camera.cy) / camera.fy
+    directions[:, 2] = 1.0
+    return directions
+
+
+def _facing_normals(normals: npt.NDArray[np.float64], directions: npt.NDArray[np.float64],
+                    reference: npt.NDArray[np.float64] | None = None) -> npt.NDArray[np.float64]:
+    """Flip normals so that they face the camera (``reference · direction < 0``)."""
+    ref = normals if reference is None else reference
+    flip = np.einsum("ij,ij->i", ref, directions) > 0
+    return np.where(flip[:, None], -normals, normals)
+
+
+def _quantise(z: npt.NDArray[Any], valid: npt.NDArray[np.bool_], depth_scale: float) -> npt.NDArray[np.uint16]:
+    units = np.zeros(z.shape, dtype=np.float64)
+    np.multiply(z, depth_scale, out=units, where=valid)
+    units = np.rint(units)
+    ok = valid & (units >= 1) & (units <= np.iinfo(np.uint16).max)
+    return np.where(ok, units, 0).astype(np.uint16)
+
+
+# ----------------------------------------------------------------------------------------- render
+def render_view(
+    objects: Sequence[RenderObject],
+    table_pose: npt.ArrayLike,
+    camera: CameraIntrinsics,
+    *,
+    noise: SensorNoise | None = None,
+    rng: np.random.Generator | None = None,
+    table_size: tuple[float, float] = (1.0, 1.0),
+    table_texture_seed: int = 0,
+    light_direction: npt.ArrayLike = (0.35, -0.45, 1.0),
+    shadows: bool = True,
+) -> RenderedView:
+    """Render objects on a table as a GraspNet-style RGB-D frame.
+
+    Parameters
+    ----------
+    objects : sequence of RenderObject
+        Meshes posed in the camera frame.
+    table_pose : (4, 4) float
+        Rigid transform table → camera; the table top is the table-frame plane z = 0, normal +z.
+    camera : CameraIntrinsics
+        Image size, intrinsics and depth units.
+    noise : SensorNoise or None
+        Depth-sensor model; ``None`` renders the clean depth rounded to depth units (and no RGB noise).
+    rng : numpy.random.Generator or None
+        Source of every random draw; required when ``noise`` is given.
+    table_size : (2,) float
+        Table-top extent along table x and y, metres, centred at the table origin.
+    table_texture_seed : int
+        Seed of the procedural wood texture (independent of ``rng``).
+    light_direction : (3,) float
+        Direction from the scene towards the light, **table frame** (+z = straight above the table).
+    shadows : bool
+        Cast hard shadows (one extra ray per pixel).
+
+    Returns
+    -------
+    RenderedView
+        ``rgb`` (H, W, 3) uint8, ``depth`` (H, W) uint16, ``label`` (H, W) uint8,
+        ``clean_depth`` (H, W) float32 metres.
+
+    Raises
+    ------
+    GeometryError
+        A pose that is not a rigid 4×4 transform, or a non-positive table size.
+    ConfigError
+        ``noise`` without ``rng``, or a zero light direction.
+    """
+    started = time.perf_counter()
+    table_pose = _check_pose(table_pose, "table_pose")
+    sx, sy = (float(s) for s in table_size)
+    if not (np.isfinite(sx) and np.isfinite(sy) and sx > 0 and sy > 0):
+        raise GeometryError(f"table_size must be two positive lengths, got {table_size!r}")
+    if noise is not None and not isinstance(rng, np.random.Generator):
+        raise ConfigError("render_view: a numpy.random.Generator `rng` is required when `noise` is given")
+    light_table = np.asarray(light_direction, dtype=np.float64).reshape(3)
+    if not (np.all(np.isfinite(light_table)) and np.linalg.norm(light_table) > 0):
+        raise ConfigError(f"light_direction must be a finite non-zero 3-vector, got {light_direction!r}")
+    light = table_pose[:3, :3] @ (light_table / np.linalg.norm(light_table))
+
+    height, width = int(camera.height), int(camera.width)
+    scene = _Scene(objects, table_pose, (sx, sy))
+    directions = _pixel_directions(camera)
+    primary = scene.cast(directions)
+    hit = primary["hit"]
+    clean_depth = primary["z"].reshape(height, width)
+    label = np.where(hit, scene.geometry_label[primary["geometry"]], 0).astype(np.uint8).reshape(height, width)
+
+    rgb = _shade(scene, primary, directions, light, table_pose, table_texture_seed, shadows)
+
+    if noise is None:
+        depth = _quantise(clean_depth, np.isfinite(clean_depth), camera.depth_scale)
+    else:
+        assert rng is not None  # checked above; narrows the type
+        depth, rgb_noise = _apply_noise(scene, primary, camera, noise, rng)
+        rgb = rgb + rgb_noise
+    rgb8 = np.clip(np.rint(rgb), 0, 255).astype(np.uint8).reshape(height, width, 3)
+    logger.debug("rendered %dx%d view of %d objects in %.3f s", width, height, len(objects),
+                 time.perf_counter() - started)
+    return RenderedView(rgb=rgb8, depth=depth, label=label, clean_depth=clean_depth)
+
+
+def _shade(scene: _Scene, primary: dict[str, Any], directions: npt.NDArray[np.float64],
+           light: npt.NDArray[np.float64], table_pose: npt.NDArray[np.float64], texture_seed: int,
+           shadows: bool) -> npt.NDArray[np.float32]:
+    """(H·W, 3) sRGB colour in 0..255 (float32, not yet rounded)."""
+    n_pixels = len(directions)
+    out = np.empty((n_pixels, 3), dtype=np.float32)
+    out[:] = np.asarray(_BACKGROUND_SRGB, dtype=np.float32) * 255.0
+    hit = primary["hit"]
+    if not np.any(hit):
+        return out
+    index = np.flatnonzero(hit)
+    d = directions[index].astype(np.float32)
+    points = d * primary["z"][index][:, None]
+    face = primary["face"][index]
+    geometry = primary["geometry"][index]
+    uv = primary["uv"][index]
+    face_normal = scene.face_normals[face]
+    bary = np.empty((len(index), 3), dtype=np.float32)
+    bary[:, 1:] = uv
+    bary[:, 0] = 1.0 - uv[:, 0] - uv[:, 1]
+    normal = np.einsum("nk,nkc->nc", bary, scene.corner_normals[face])
+    length = np.linalg.norm(normal, axis=1, keepdims=True)
+    normal = np.where(length > 1e-6, normal / np.maximum(length, 1e-6), face_normal)
+    flip = np.einsum("ij,ij->i", face_normal, d) > 0
+    sign = np.where(flip, np.float32(-1.0), np.float32(1.0))[:, None]
+    normal *= sign
+    face_normal = face_normal * sign
+
+    is_table = geometry == scene.table_geometry
+    albedo = scene.geometry_color[geometry]
+    if np.any(is_table):
+        table_points = (points[is_table] - table_pose[:3, 3]) @ table_pose[:3, :3]
+        albedo[is_table] = wood_texture(table_points, texture_seed)
+
+    light32 = light.astype(np.float32)
+    n_dot_l = normal @ light32
+    lit = (n_dot_l > 0) & (face_normal @ light32 > 0)
+    if shadows and np.any(lit):
+        lit_index = np.flatnonzero(lit)
+        origins = points[lit_index] + np.float32(_SHADOW_OFFSET) * face_normal[lit_index]
+        blocked = scene.occluded(origins, np.broadcast_to(light32, origins.shape), np.inf)
+        lit[lit_index[blocked]] = False
+    diffuse = np.where(lit, n_dot_l, np.float32(0.0))
+    half = light32 - d / np.linalg.norm(d, axis=1, keepdims=True)
+    half /= np.linalg.norm(half, axis=1, keepdims=True)
+    specular = np.where(lit, np.maximum(np.einsum("ij,ij->i", normal, half), 0.0) ** _SHININESS, np.float32(0.0))
+    strength = np.where(is_table, np.float32(_SPECULAR_TABLE), np.float32(_SPECULAR_OBJECT))
+    linear = albedo * (_AMBIENT + _DIFFUSE * diffuse)[:, None] + (strength * specular)[:, None]
+    out[index] = _encode_srgb255(linear)
+    return out
+
+
+def _apply_noise(scene: _Scene, primary: dict[str, Any], camera: CameraIntrinsics, noise: SensorNoise,
+                 rng: np.random.Generator) -> tuple[npt.NDArray[np.uint16], npt.NDArray[np.float64]]:
+    """Noisy uint16 depth (H, W) and additive RGB noise (H·W, 3), drawing from ``rng`` in a fixed order."""
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    height, width = int(camera.height), int(camera.width)
+    shape = (height, width)
+
+    # 1. lateral jitter: re-cast through jittered pixel positions
+    if noise.lateral_sigma_px > 0:
+        jitter = rng.normal(0.0, noise.lateral_sigma_px, size=(2, height, width))
+        directions = _pixel_directions(camera, jitter[0], jitter[1])
+        sensed = scene.cast(directions)
+    else:
+        directions = _pixel_directions(camera)
+        sensed = primary
+    hit = sensed["hit"]
+    z = sensed["z"].astype(np.float64).reshape(shape)
+    axial_white = rng.standard_normal(shape)
+    edge_draw = rng.random(shape)
+    mix_draw = rng.random(shape)
+    dropout_draw = rng.random(shape)
+    rgb_noise = rng.normal(0.0, noise.rgb_noise_std, size=(height * width, 3)) if noise.rgb_noise_std > 0 else 0.0
+
+    valid = hit.reshape(shape).copy()
+
+    # 2. the discontinuity band: holes and flying pixels
+    if noise.edge_band_px > 0:
+        filled = np.where(valid, z, _NO_RETURN_DEPTH)
+        jump = maximum_filter(filled, size=3, mode="nearest") - minimum_filter(filled, size=3, mode="nearest")
+        band = jump > noise.edge_jump_threshold
+        if noise.edge_band_px > 1:
+            band = maximum_filter(band, size=2 * noise.edge_band_px - 1, mode="constant", cval=False)
+        band &= valid
+        holes = band & (edge_draw < noise.edge_hole_probability)
+        flying = band & ~holes & (edge_draw < noise.edge_hole_probability + noise.flying_pixel_probability)
+        if np.any(flying):
+            window = 2 * noise.edge_band_px + 1
+            z_max = maximum_filter(filled, size=window, mode="nearest")
+            z_min = minimum_filter(filled, size=window, mode="nearest")
+            no_return = flying & (z_max >= _NO_RETURN_DEPTH)
+            mixed = flying & ~no_return
+            z = np.where(mixed, z_min + mix_draw * (z_max - z_min), z)
+            holes |= no_return
+        valid &= ~holes
+
+    # 3. axial noise
+    if noise.axial_noise_correlation_px > 0:
+        unit = _separable_gaussian_unit_noise(axial_white, noise.axial_noise_correlation_px)
+    else:
+        unit = axial_white
+    finite = np.isfinite(z)
+    z = np.where(finite, z + noise.axial_sigma(np.where(finite, z, 0.0)) * unit, z)
+
+    # 4. holes: stereo occlusion, grazing angles, range, dropout
+    flat_valid = valid.reshape(-1)
+    index = np.flatnonzero(flat_valid)
+    d = directions[index]
+    face_normal = _facing_normals(scene.face_normals[sensed["face"][index]], d)
+    if noise.stereo_baseline > 0 and len(index):
+        points = d * sensed["z"][index].astype(np.float64)[:, None]
+        origins = points + _SHADOW_OFFSET * face_normal
+        towards = np.array([noise.stereo_baseline, 0.0, 0.0]) - origins
+        flat_valid[index[scene.occluded(origins, towards, 1.0)]] = False
+    if noise.grazing_cosine_threshold > 0 and len(index):
+        cosine = np.abs(np.einsum("ij,ij->i", face_normal, d)) / np.linalg.norm(d, axis=1)
+        flat_valid[index[cosine < noise.grazing_cosine_threshold]] = False
+    valid = flat_valid.reshape(shape)
+    with np.errstate(invalid="ignore"):
+        valid &= (z >= noise.min_range) & (z <= noise.max_range)
+    valid &= dropout_draw >= noise.dropout_probability
+
+    # 5. quantisation
+    return _quantise(z, valid, camera.depth_scale), rgb_noise
