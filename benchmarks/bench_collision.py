@@ -28,23 +28,23 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
 if hasattr(os, "sched_setaffinity"):
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
 
-import argparse  # noqa: E402
-import datetime  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
+import argparse
+import datetime
+import platform
+import sys
+import time
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from graspnet_planar.grasps import Grasps6D  # noqa: E402
-from graspnet_planar.gripper import GripperSpec  # noqa: E402
-from graspnet_planar.scoring.collision import (  # noqa: E402
+from graspnet_planar.grasps import Grasps6D
+from graspnet_planar.gripper import GripperSpec
+from graspnet_planar.scoring.collision import (
     COLLISION_PARTS,
     CollisionResult,
     MeshCollisionChecker,
     PointCollisionChecker,
 )
-from graspnet_planar.scoring.scene import CollisionScene, PosedMesh, Table  # noqa: E402
+from graspnet_planar.scoring.scene import CollisionScene, PosedMesh, Table
 
 
 def _cpu_model() -> str:

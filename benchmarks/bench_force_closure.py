@@ -25,11 +25,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from scene import benchmark_scene, surface_grasps  # noqa: E402
+from scene import benchmark_scene, surface_grasps
 
-from graspnet_planar import Grasps6D  # noqa: E402
-from graspnet_planar.scoring.force_closure import ForceClosure, MeshContactFinder  # noqa: E402
-from graspnet_planar.scoring.sdf import SdfContactFinder, SignedDistanceField  # noqa: E402
+from graspnet_planar import Grasps6D
+from graspnet_planar.scoring.force_closure import ForceClosure, MeshContactFinder
+from graspnet_planar.scoring.sdf import SdfContactFinder, SignedDistanceField
 
 
 def machine() -> str:
@@ -89,9 +89,9 @@ def main() -> None:
 
     rows = []
     for which, name in ((0, "mesh (open3d rays)"), (1, "sdf (dex-net march)")):
-        t_vec = median_time(lambda: run(which), args.repeats)
+        t_vec = median_time(lambda which=which: run(which), args.repeats)
         n_naive = (args.naive // len(work)) * len(work)
-        t_naive = median_time(lambda: run(which, args.naive, per_grasp=True), max(1, args.repeats // 2))
+        t_naive = median_time(lambda which=which: run(which, args.naive, per_grasp=True), max(1, args.repeats // 2))
         rows.append((name, "vectorised", n_total, t_vec, n_total / t_vec))
         rows.append((name, "per-grasp loop", n_naive, t_naive, n_naive / t_naive))
 
@@ -104,8 +104,10 @@ def main() -> None:
     print(f"machine: {machine()}")
     print(f"date: {datetime.datetime.now().astimezone().isoformat(timespec='seconds')}")
     print(f"command: {' '.join(sys.argv)}")
-    print(f"scene: {len(meshes)} objects, {min(len(m.faces) for _, m in meshes)}–{max(len(m.faces) for _, m in meshes)} triangles")
-    print(f"sdf grids: {', '.join('x'.join(map(str, w[5])) for w in work[:3])}, ...; build {sum(w[4] for w in work):.2f} s for all")
+    faces = [len(m.faces) for _, m in meshes]
+    print(f"scene: {len(meshes)} objects, {min(faces)}–{max(faces)} triangles")
+    grids = ", ".join("x".join(map(str, w[5])) for w in work[:3])
+    print(f"sdf grids: {grids}, ...; build {sum(w[4] for w in work):.2f} s for all")
     print()
     print(f"| {'finder':<20} | {'mode':<15} | {'grasps':>8} | {'median s':>9} | {'grasps/s/core':>13} |")
     print(f"|{'-' * 22}|{'-' * 17}|{'-' * 10}|{'-' * 11}|{'-' * 15}|")

@@ -69,9 +69,7 @@ class CameraIntrinsics:
         try:
             fx, fy, cx, cy = cls.PRESETS[camera]
         except KeyError:
-            raise CameraError(
-                f"unknown camera {camera!r}; expected one of {sorted(cls.PRESETS)}"
-            ) from None
+            raise CameraError(f"unknown camera {camera!r}; expected one of {sorted(cls.PRESETS)}") from None
         return cls(fx, fy, cx, cy, 1280, 720, 1000.0, camera)
 
     @classmethod

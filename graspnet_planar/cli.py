@@ -31,13 +31,20 @@ def main(verbose: int) -> None:
 
 
 @main.command()
+@click.option(
+    "--out",
+    default="demo-output",
+    show_default=True,
+    type=click.Path(file_okay=False),
+    help="Folder for the demo's dataset and outputs.",
+)
 @click.option("--grasps", "n_grasps", default=2000, show_default=True, help="Candidate grasps to score.")
 @click.option("--seed", default=0, show_default=True, help="Random seed (same seed, same result).")
-def demo(n_grasps: int, seed: int) -> None:
-    """Build a small synthetic scene in memory, score candidate grasps, print what happened."""
+def demo(out: str, n_grasps: int, seed: int) -> None:
+    """Write a small synthetic dataset, read a view back, score grasps, print what happened."""
     from graspnet_planar.demo import run_demo
 
-    for line in run_demo(n_grasps=n_grasps, seed=seed):
+    for line in run_demo(out, n_grasps=n_grasps, seed=seed):
         click.echo(line)
 
 
@@ -47,12 +54,22 @@ def demo(n_grasps: int, seed: int) -> None:
 @click.option("--views", default=256, show_default=True, help="Views per scene and camera (GraspNet: 256).")
 @click.option("--objects-per-scene", default=6, show_default=True)
 @click.option("--num-objects", default=12, show_default=True, help="Size of the procedural object set.")
-@click.option("--models", "models_dir", type=click.Path(exists=True, file_okay=False), default=None,
-              help="Use the .obj/.stl/.ply meshes of this folder instead of the procedural set.")
+@click.option(
+    "--models",
+    "models_dir",
+    type=click.Path(exists=True, file_okay=False),
+    default=None,
+    help="Use the .obj/.stl/.ply meshes of this folder instead of the procedural set.",
+)
 @click.option("--scale", "model_scale", type=float, default=None, help="Scale for --models meshes (0.001 for mm).")
 @click.option("--label-density", type=click.Choice(["tiny", "small", "full"]), default="small", show_default=True)
-@click.option("--camera", "cameras", type=click.Choice(["realsense", "kinect"]), multiple=True,
-              help="Cameras to render (repeatable; default both).")
+@click.option(
+    "--camera",
+    "cameras",
+    type=click.Choice(["realsense", "kinect"]),
+    multiple=True,
+    help="Cameras to render (repeatable; default both).",
+)
 @click.option("--no-noise", is_flag=True, help="Write noise-free depth.")
 @click.option("--seed", default=0, show_default=True, help="Same seed, same bytes.")
 @click.option("--jobs", "-j", default=1, show_default=True, help="Worker processes.")
@@ -75,9 +92,10 @@ def synth(out: str, scenes: str, views: int, objects_per_scene: int, num_objects
     )  # fmt: skip
     n_objects = len(load_objects(config))
     t0 = time.perf_counter()
-    with tqdm(total=n_objects, desc="objects", unit="obj") as bar_o, tqdm(
-        total=len(config.scenes), desc="scenes", unit="scene"
-    ) as bar_s:
+    with (
+        tqdm(total=n_objects, desc="objects", unit="obj") as bar_o,
+        tqdm(total=len(config.scenes), desc="scenes", unit="scene") as bar_s,
+    ):
         summary = generate_dataset(
             out, config, jobs=jobs, on_object=lambda _: bar_o.update(), on_scene=lambda _: bar_s.update()
         )

@@ -162,9 +162,7 @@ def top_down_rotation(theta: npt.ArrayLike) -> npt.NDArray[np.float64]:
     c, s = np.cos(t), np.sin(t)
     zero, one = np.zeros_like(t), np.ones_like(t)
     # columns: approach (0,0,1); closing (c,s,0); z = approach x closing = (-s, c, 0)
-    return np.stack(
-        [np.stack([zero, c, -s], 1), np.stack([zero, s, c], 1), np.stack([one, zero, zero], 1)], axis=1
-    )
+    return np.stack([np.stack([zero, c, -s], 1), np.stack([zero, s, c], 1), np.stack([one, zero, zero], 1)], axis=1)
 
 
 def planar_to_grasps6d(
@@ -243,7 +241,9 @@ def planar_from_grasps6d(
     d = fingertip[:, 2]
     behind = np.flatnonzero(d <= 0)
     if behind.size:
-        raise ConversionError(f"{behind.size} grasps have fingertips behind the camera (row {behind[0]}, z = {d[behind[0]]:.4g} m)")
+        raise ConversionError(
+            f"{behind.size} grasps have fingertips behind the camera (row {behind[0]}, z = {d[behind[0]]:.4g} m)"
+        )
     uv = camera.project(fingertip)
     closing = grasps.closing_axis
     return PlanarGrasps(

@@ -113,7 +113,7 @@ class _GraspBatch:
             object.__setattr__(self, name, arr)
         if n is None:
             raise GraspArrayError(f"{type(self).__name__} needs at least its required fields")
-        for name, (trailing, dtype, rule) in self._FIELDS.items():
+        for name, (trailing, dtype, _rule) in self._FIELDS.items():
             if getattr(self, name) is None:
                 arr = np.full((n, *trailing), self._default(name), dtype=dtype)
                 arr.setflags(write=False)
@@ -171,7 +171,9 @@ class _GraspBatch:
         if type(other) is not type(self):
             return NotImplemented
         return all(
-            np.array_equal(getattr(self, k), getattr(other, k), equal_nan=np.issubdtype(getattr(self, k).dtype, np.floating))
+            np.array_equal(
+                getattr(self, k), getattr(other, k), equal_nan=np.issubdtype(getattr(self, k).dtype, np.floating)
+            )
             for k in self._FIELDS
         )
 
@@ -210,7 +212,9 @@ class _GraspBatch:
         """A copy with some fields replaced (validated like a new batch)."""
         unknown = set(changes) - set(self._FIELDS)
         if unknown:
-            raise GraspArrayError(f"{type(self).__name__} has no field(s) {sorted(unknown)}; fields: {list(self._FIELDS)}")
+            raise GraspArrayError(
+                f"{type(self).__name__} has no field(s) {sorted(unknown)}; fields: {list(self._FIELDS)}"
+            )
         values = {k: getattr(self, k) for k in self._FIELDS}
         values.update(changes)
         return type(self)(**values)

@@ -6,8 +6,8 @@ from helpers import random_grasps, random_rotations
 
 from graspnet_planar import (
     GraspArrayError,
-    Grasps6D,
     GraspnetPlanarError,
+    Grasps6D,
     GripperSpec,
     NonFiniteError,
     PlanarGrasps,
@@ -120,7 +120,9 @@ def test_rotations_checked(rng):
     with pytest.raises(RotationError, match="rows 1"):
         Grasps6D(rotation=mirror, translation=np.zeros((5, 3)), width=np.full(5, 0.05), depth=np.full(5, 0.02))
     # float32 storage is fine
-    Grasps6D(rotation=r.astype(np.float32), translation=np.zeros((5, 3)), width=np.full(5, 0.05), depth=np.full(5, 0.02))
+    Grasps6D(
+        rotation=r.astype(np.float32), translation=np.zeros((5, 3)), width=np.full(5, 0.05), depth=np.full(5, 0.02)
+    )
     # float16 storage is not (graspnetAPI's evaluation would crash on it)
     with pytest.raises(RotationError):
         Grasps6D(rotation=r.astype(np.float16), translation=np.zeros((5, 3)), width=np.full(5, 0.05),

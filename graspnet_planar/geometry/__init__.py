@@ -9,8 +9,8 @@ from graspnet_planar.geometry.rotations import (
 from graspnet_planar.geometry.views import (
     GRASP_DEPTHS,
     GRASP_GRID_SHAPE,
-    in_plane_angles,
     fibonacci_views,
+    in_plane_angles,
     viewpoint_rotations,
 )
 

@@ -54,14 +54,17 @@ def matrix_to_quaternion(matrix: npt.ArrayLike) -> npt.NDArray[np.float64]:
     out = np.empty((flat.shape[0], 4))
     for i, r in enumerate(flat):
         # symmetric 4x4 whose top eigenvector is the quaternion (Bar-Itzhack), robust near 180°
-        k = np.array(
-            [
-                [r[0, 0] - r[1, 1] - r[2, 2], 0, 0, 0],
-                [r[0, 1] + r[1, 0], r[1, 1] - r[0, 0] - r[2, 2], 0, 0],
-                [r[0, 2] + r[2, 0], r[1, 2] + r[2, 1], r[2, 2] - r[0, 0] - r[1, 1], 0],
-                [r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1], r[0, 0] + r[1, 1] + r[2, 2]],
-            ]
-        ) / 3.0
+        k = (
+            np.array(
+                [
+                    [r[0, 0] - r[1, 1] - r[2, 2], 0, 0, 0],
+                    [r[0, 1] + r[1, 0], r[1, 1] - r[0, 0] - r[2, 2], 0, 0],
+                    [r[0, 2] + r[2, 0], r[1, 2] + r[2, 1], r[2, 2] - r[0, 0] - r[1, 1], 0],
+                    [r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1], r[0, 0] + r[1, 1] + r[2, 2]],
+                ]
+            )
+            / 3.0
+        )
         vals, vecs = np.linalg.eigh(k, UPLO="L")
         x, y, z, w = vecs[:, np.argmax(vals)]
         q = np.array([w, x, y, z])

@@ -563,7 +563,9 @@ class GraspNetDataset:
         """Object ids and poses (object → camera of this view) from ``annotations/NNNN.xml``."""
         key = (scene, camera, view)
         if key not in self._annotation_cache:
-            self._annotation_cache[key] = read_annotation_xml(self._image_path(scene, camera, view, "annotations", "xml"))
+            self._annotation_cache[key] = read_annotation_xml(
+                self._image_path(scene, camera, view, "annotations", "xml")
+            )
         return self._annotation_cache[key]
 
     # ------------------------------------------------------------------ models
@@ -742,29 +744,33 @@ class GraspNetWriter:
         faces: npt.NDArray[np.int64],
         sdf: Any,
         *,
-        points: npt.NDArray[np.float64] | None = None,
+        cloud_mesh: tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]] | None = None,
     ) -> None:
         """``models/XXX/{textured.obj, nontextured.ply, textured.sdf}``.
 
-        ``nontextured.ply`` holds the mesh; graspnetAPI reads its vertices as the model point
-        cloud, so pass a densely tessellated mesh (vertices every few mm). ``points`` (optional)
-        replaces the PLY's vertex set by a point cloud without faces.
+        ``textured.obj`` holds the mesh (``vertices``, ``faces``). graspnetAPI reads
+        ``nontextured.ply``'s vertices as the model point cloud (voxelised to 8 mm), so give
+        ``cloud_mesh``: the same surface densely tessellated (a vertex every few mm). Without it
+        the PLY holds the OBJ's mesh.
         """
         folder = _model_dir(self.root, object_id)
         v = np.asarray(vertices, dtype=np.float64)
         f = np.asarray(faces, dtype=np.int64)
         _write_obj(folder / "textured.obj", v, f)
-        if points is None:
-            _write_ply(folder / "nontextured.ply", v, f)
-        else:
-            _write_ply(folder / "nontextured.ply", np.asarray(points, dtype=np.float64), np.zeros((0, 3), np.int64))
+        pv, pf = (v, f) if cloud_mesh is None else cloud_mesh
+        _write_ply(folder / "nontextured.ply", np.asarray(pv, dtype=np.float64), np.asarray(pf, dtype=np.int64))
         sdf.write(folder / "textured.sdf")
 
     def grasp_labels(self, object_id: int, labels: GraspLabels) -> None:
         """``grasp_label/XXX_labels.npz`` (compressed)."""
         _save_npz(
             self.root / "grasp_label" / f"{object_id:03d}_labels.npz",
-            {"points": labels.points, "offsets": labels.offsets, "scores": labels.scores, "collision": labels.collision},
+            {
+                "points": labels.points,
+                "offsets": labels.offsets,
+                "scores": labels.scores,
+                "collision": labels.collision,
+            },
         )
 
     def collision_labels(self, scene: int, masks: Sequence[npt.NDArray[np.bool_]]) -> None:

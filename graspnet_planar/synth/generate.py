@@ -1,7 +1,8 @@
 """``graspnet-planar synth``: a complete GraspNet-1Billion-layout dataset from meshes.
 
-Phase 1 (objects, in parallel): each model's files (``textured.obj``, ``nontextured.ply`` with a
-vertex every few mm, ``textured.sdf``) and its dense grasp labels. Phase 2 (scenes, in parallel):
+Phase 1 (objects, in parallel): each model's files (``textured.obj``, the mesh; ``nontextured.ply``,
+the same surface with a vertex every few mm; ``textured.sdf``) and its dense grasp labels.
+Phase 2 (scenes, in parallel):
 a layout of objects resting on the table, both cameras' trajectories, every view rendered
 (RGB, depth with the camera's noise model, label mask), the meta files and annotations, and the
 scene's collision labels. Every random choice derives from ``seed`` and the item's id, so the same
@@ -100,8 +101,8 @@ def _object_job(out: str, object_id: int, obj: SynthObject, config: SynthConfig)
     from graspnet_planar.scoring.sdf import SignedDistanceField
 
     writer = GraspNetWriter(Path(out))
-    vertices, faces = tessellate(obj)
-    writer.model(object_id, vertices, faces, SignedDistanceField.from_mesh(obj.vertices, obj.faces))
+    sdf = SignedDistanceField.from_mesh(obj.vertices, obj.faces)
+    writer.model(object_id, obj.vertices, obj.faces, sdf, cloud_mesh=tessellate(obj))
     labels = object_grasp_labels(obj, np.random.default_rng([config.seed, 1, object_id]), config.label)
     writer.grasp_labels(object_id, labels)
     return object_id, len(labels.points), int((labels.scores > 0).sum())
@@ -182,7 +183,13 @@ def generate_dataset(
     objects = load_objects(config)
     own = executor is None
     pool: Executor = executor or ProcessPoolExecutor(max_workers=max(1, jobs))
-    summary: dict[str, object] = {"objects": len(objects), "label_points": 0, "positive_slots": 0, "scenes": 0, "views": 0}
+    summary: dict[str, object] = {
+        "objects": len(objects),
+        "label_points": 0,
+        "positive_slots": 0,
+        "scenes": 0,
+        "views": 0,
+    }
     try:
         futures = [pool.submit(_object_job, str(root), i, obj, config) for i, obj in enumerate(objects)]
         for fut in as_completed(futures):

@@ -28,7 +28,13 @@ import numpy as np
 import numpy.typing as npt
 
 from graspnet_planar.errors import ConfigError
-from graspnet_planar.geometry.views import GRASP_DEPTHS, GRASP_GRID_SHAPE, fibonacci_views, in_plane_angles, viewpoint_rotations
+from graspnet_planar.geometry.views import (
+    GRASP_DEPTHS,
+    GRASP_GRID_SHAPE,
+    fibonacci_views,
+    in_plane_angles,
+    viewpoint_rotations,
+)
 from graspnet_planar.grasps import Grasps6D
 from graspnet_planar.gripper import GripperSpec
 from graspnet_planar.sources.graspnet import GraspLabels
@@ -112,7 +118,7 @@ def _grid_grasps(points: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float6
 def object_grasp_labels(
     obj: SynthObject,
     rng: np.random.Generator,
-    config: LabelConfig = LabelConfig(),  # noqa: B008 - frozen
+    config: LabelConfig = LabelConfig(),
     gripper: GripperSpec | None = None,
     *,
     progress: Callable[[int], None] | None = None,
@@ -144,7 +150,9 @@ def object_grasp_labels(
         rotation, grasp_point, depth, angle = _grid_grasps(points[start:stop].astype(np.float64))
         approach = rotation[:, :, 0]
         closing = rotation[:, :, 1]
-        contacts = finder.find_contacts(grasp_point + depth[:, None] * approach, closing, np.full(len(depth), grip.max_width))
+        contacts = finder.find_contacts(
+            grasp_point + depth[:, None] * approach, closing, np.full(len(depth), grip.max_width)
+        )
         gap = np.linalg.norm(contacts.points[:, 1] - contacts.points[:, 0], axis=1)
         width = np.where(contacts.found, gap + 2 * config.width_margin, 0.0)
         feasible = contacts.found & (width <= grip.max_width)

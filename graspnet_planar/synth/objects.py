@@ -84,7 +84,9 @@ def _make(family: str, rng: np.random.Generator) -> tuple[str, Any]:
         return f"cylinder r{r * 100:.1f} h{h * 100:.0f} cm", tm.creation.cylinder(radius=r, height=h, sections=48)
     if family == "capsule":
         r, h = u(0.015, 0.035), u(0.02, 0.12)
-        return f"capsule r{r * 100:.1f} l{(h + 2 * r) * 100:.0f} cm", tm.creation.capsule(radius=r, height=h, count=[24, 24])
+        return f"capsule r{r * 100:.1f} l{(h + 2 * r) * 100:.0f} cm", tm.creation.capsule(
+            radius=r, height=h, count=[24, 24]
+        )
     if family == "cone":
         r, h = u(0.02, 0.05), u(0.04, 0.15)
         return f"cone r{r * 100:.1f} h{h * 100:.0f} cm", tm.creation.cone(radius=r, height=h, sections=48)
@@ -189,7 +191,11 @@ def load_mesh_folder(folder: str | os.PathLike[str], *, scale: float | None = No
         color = np.random.default_rng([7, i]).uniform(0.15, 0.95, 3)
         lo, hi = mesh.bounds
         mesh.apply_translation(-(lo + hi) / 2.0)
-        out.append(SynthObject(path.stem, np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64), color))
+        out.append(
+            SynthObject(
+                path.stem, np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64), color
+            )
+        )
     return out
 
 

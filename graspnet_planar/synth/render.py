@@ -165,8 +165,10 @@ class RenderObject:
         if not np.all(np.isfinite(vertices)):
             raise GeometryError(f"object {self.object_id}: vertices hold NaN or infinity")
         faces_in = np.asarray(self.faces)
-        if faces_in.ndim != 2 or faces_in.shape[1] != 3 or not (
-            faces_in.size == 0 or np.issubdtype(faces_in.dtype, np.integer)
+        if (
+            faces_in.ndim != 2
+            or faces_in.shape[1] != 3
+            or not (faces_in.size == 0 or np.issubdtype(faces_in.dtype, np.integer))
         ):
             raise GeometryError(
                 f"object {self.object_id}: faces must be (f, 3) integers, got {faces_in.dtype} {faces_in.shape}"
@@ -278,8 +280,12 @@ class SensorNoise:
             value = float(getattr(self, key))
             if not (np.isfinite(value) and value >= 0):
                 raise ConfigError(f"SensorNoise.{key} must be finite and >= 0, got {value!r}")
-        for key in ("edge_hole_probability", "flying_pixel_probability", "dropout_probability",
-                    "grazing_cosine_threshold"):
+        for key in (
+            "edge_hole_probability",
+            "flying_pixel_probability",
+            "dropout_probability",
+            "grazing_cosine_threshold",
+        ):
             value = float(getattr(self, key))
             if not 0 <= value <= 1:
                 raise ConfigError(f"SensorNoise.{key} must be in [0, 1], got {value!r}")
@@ -439,9 +445,7 @@ def _corner_normals(
     corner_a, corner_b, nb = corner_a[keep], corner_b[keep], nb[keep]
     weight = corner_angle[corner_b]
     n_corners = 3 * n_faces
-    summed = np.stack(
-        [np.bincount(corner_a, weights=weight * nb[:, k], minlength=n_corners) for k in range(3)], axis=1
-    )
+    summed = np.stack([np.bincount(corner_a, weights=weight * nb[:, k], minlength=n_corners) for k in range(3)], axis=1)
     length = np.linalg.norm(summed, axis=1, keepdims=True)
     result = flat.reshape(-1, 3).copy()
     good = length[:, 0] > 1e-12
@@ -482,7 +486,9 @@ def _fbm(lattice: npt.NDArray[np.float32], x: npt.NDArray[Any], y: npt.NDArray[A
     for octave in range(octaves):
         scale = 2.0**octave
         total += np.float32(amplitude) * _value_noise(
-            lattice, x * np.float32(scale) + np.float32(17.3 * octave), y * np.float32(scale) + np.float32(31.7 * octave)
+            lattice,
+            x * np.float32(scale) + np.float32(17.3 * octave),
+            y * np.float32(scale) + np.float32(31.7 * octave),
         )
         norm += amplitude
         amplitude *= 0.5
@@ -554,8 +560,9 @@ def _separable_gaussian_unit_noise(white: npt.NDArray[np.float64], sigma_px: flo
 class _Scene:
     """The posed triangles of one render, in one RaycastingScene, with per-face shading data."""
 
-    def __init__(self, objects: Sequence[RenderObject], table_pose: npt.NDArray[np.float64],
-                 table_size: tuple[float, float]) -> None:
+    def __init__(
+        self, objects: Sequence[RenderObject], table_pose: npt.NDArray[np.float64], table_size: tuple[float, float]
+    ) -> None:
         import open3d as o3d
 
         self.o3d = o3d
@@ -567,9 +574,14 @@ class _Scene:
         offsets: list[int] = []
         n_total = 0
 
-        def add(vertices_cam: npt.NDArray[np.float64], faces: npt.NDArray[np.int64],
-                normals: npt.NDArray[np.float64], corners: npt.NDArray[np.float64],
-                label: int, color: npt.NDArray[np.float64]) -> None:
+        def add(
+            vertices_cam: npt.NDArray[np.float64],
+            faces: npt.NDArray[np.int64],
+            normals: npt.NDArray[np.float64],
+            corners: npt.NDArray[np.float64],
+            label: int,
+            color: npt.NDArray[np.float64],
+        ) -> None:
             nonlocal n_total
             geometry_id = self.scene.add_triangles(
                 np.ascontiguousarray(vertices_cam, dtype=np.float32), np.ascontiguousarray(faces, dtype=np.uint32)
@@ -584,8 +596,9 @@ class _Scene:
             colors.append(color)
 
         sx, sy = table_size
-        table_vertices = np.array([[-sx / 2, -sy / 2, 0.0], [sx / 2, -sy / 2, 0.0], [sx / 2, sy / 2, 0.0],
-                                   [-sx / 2, sy / 2, 0.0]])
+        table_vertices = np.array(
+            [[-sx / 2, -sy / 2, 0.0], [sx / 2, -sy / 2, 0.0], [sx / 2, sy / 2, 0.0], [-sx / 2, sy / 2, 0.0]]
+        )
         table_faces = np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int64)
         rotation = table_pose[:3, :3]
         table_cam = table_vertices @ rotation.T + table_pose[:3, 3]
@@ -598,8 +611,14 @@ class _Scene:
             rotation = obj.pose[:3, :3]
             normals_obj = _face_normals(obj.vertices, obj.faces)
             corners_obj = _corner_normals(obj.vertices, obj.faces, normals_obj)
-            add(obj.vertices @ rotation.T + obj.pose[:3, 3], obj.faces, normals_obj @ rotation.T,
-                corners_obj @ rotation.T, obj.object_id + 1, _srgb_to_linear(obj.color))
+            add(
+                obj.vertices @ rotation.T + obj.pose[:3, 3],
+                obj.faces,
+                normals_obj @ rotation.T,
+                corners_obj @ rotation.T,
+                obj.object_id + 1,
+                _srgb_to_linear(obj.color),
+            )
         self.face_offset = np.asarray(offsets, dtype=np.int64)
         self.face_normals = np.concatenate(face_normals).astype(np.float32)
         self.corner_normals = np.concatenate(corner_normals).astype(np.float32)
@@ -626,28 +645,43 @@ class _Scene:
             "geometry": geometry_index,
         }
 
-    def occluded(self, origins: npt.NDArray[np.float64], directions: npt.NDArray[np.float64],
-                 tfar: float) -> npt.NDArray[np.bool_]:
+    def occluded(
+        self, origins: npt.NDArray[np.float64], directions: npt.NDArray[np.float64], tfar: float
+    ) -> npt.NDArray[np.bool_]:
         """Whether anything lies on each segment ``origin + t·direction``, ``0 < t < tfar``."""
         if len(origins) == 0:
             return np.zeros(0, dtype=bool)
-        rays = np.concatenate([origins, directions], axis=1).astype(np.float32)
+        rays = np.empty((len(origins), 6), dtype=np.float32)
+        rays[:, :3] = origins
+        rays[:, 3:] = directions
         return self.scene.test_occlusions(self.o3d.core.Tensor(rays), tnear=0.0, tfar=tfar).numpy().astype(bool)
 
 
-def _pixel_directions(camera: CameraIntrinsics, du: Any = 0.0, dv: Any = 0.0) -> npt.NDArray[np.float64]:
-    """(H·W, 3) ray directions with z = 1 through pixel centres (row-major), optionally jittered."""
-    rows, cols = np.meshgrid(np.arange(camera.height, dtype=np.float64), np.arange(camera.width, dtype=np.float64),
-                             indexing="ij")
-    directions = np.empty((camera.height * camera.width, 3), dtype=np.float64)
+def _pixel_directions(camera: CameraIntrinsics, du: Any = 0.0, dv: Any = 0.0) -> npt.NDArray[np.float32]:
+    """(H·W, 3) float32 ray directions with z = 1 through pixel centres (row-major), optionally jittered.
+
+    ``du`` and ``dv`` are scalars or (H, W) offsets in pixels.
+    """
+    rows, cols = np.meshgrid(
+        np.arange(camera.height, dtype=np.float64), np.arange(camera.width, dtype=np.float64), indexing="ij"
+    )
+    directions = np.empty((camera.height * camera.width, 3), dtype=np.float32)
     directions[:, 0] = ((cols + du).reshape(-1) - camera.cx) / camera.fx
     directions[:, 1] = ((rows + dv).reshape(-1) - camera.cy) / camera.fy
     directions[:, 2] = 1.0
     return directions
 
 
-def _facing_normals(normals: npt.NDArray[np.float64], directions: npt.NDArray[np.float64],
-                    reference: npt.NDArray[np.float64] | None = None) -> npt.NDArray[np.float64]:
+def _row_norms(vectors: npt.NDArray[Any]) -> npt.NDArray[Any]:
+    """Euclidean norms of the rows of an (n, 3) array (faster than ``np.linalg.norm(axis=1)``)."""
+    return np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
+
+
+def _facing_normals(
+    normals: npt.NDArray[np.float64],
+    directions: npt.NDArray[np.float64],
+    reference: npt.NDArray[np.float64] | None = None,
+) -> npt.NDArray[np.float64]:
     """Flip normals so that they face the camera (``reference · direction < 0``)."""
     ref = normals if reference is None else reference
     flip = np.einsum("ij,ij->i", ref, directions) > 0
@@ -740,65 +774,114 @@ def render_view(
         depth, rgb_noise = _apply_noise(scene, primary, camera, noise, rng)
         rgb = rgb + rgb_noise
     rgb8 = np.clip(np.rint(rgb), 0, 255).astype(np.uint8).reshape(height, width, 3)
-    logger.debug("rendered %dx%d view of %d objects in %.3f s", width, height, len(objects),
-                 time.perf_counter() - started)
+    logger.debug(
+        "rendered %dx%d view of %d objects in %.3f s", width, height, len(objects), time.perf_counter() - started
+    )
     return RenderedView(rgb=rgb8, depth=depth, label=label, clean_depth=clean_depth)
 
 
-def _shade(scene: _Scene, primary: dict[str, Any], directions: npt.NDArray[np.float64],
-           light: npt.NDArray[np.float64], table_pose: npt.NDArray[np.float64], texture_seed: int,
-           shadows: bool) -> npt.NDArray[np.float32]:
-    """(H·W, 3) sRGB colour in 0..255 (float32, not yet rounded)."""
-    n_pixels = len(directions)
-    out = np.empty((n_pixels, 3), dtype=np.float32)
+def _shade(
+    scene: _Scene,
+    primary: dict[str, Any],
+    directions: npt.NDArray[np.float32],
+    light: npt.NDArray[np.float64],
+    table_pose: npt.NDArray[np.float64],
+    texture_seed: int,
+    shadows: bool,
+) -> npt.NDArray[np.float32]:
+    """(H·W, 3) sRGB colour in 0..255 (float32, not yet rounded).
+
+    Table pixels (most of the image) take a short path: one constant normal, the wood albedo.
+    Object pixels interpolate corner normals with the hit's barycentric coordinates.
+    """
+    out = np.empty((len(directions), 3), dtype=np.float32)
     out[:] = np.asarray(_BACKGROUND_SRGB, dtype=np.float32) * 255.0
     hit = primary["hit"]
-    if not np.any(hit):
-        return out
-    index = np.flatnonzero(hit)
-    d = directions[index].astype(np.float32)
-    points = d * primary["z"][index][:, None]
-    face = primary["face"][index]
-    geometry = primary["geometry"][index]
-    uv = primary["uv"][index]
-    face_normal = scene.face_normals[face]
-    bary = np.empty((len(index), 3), dtype=np.float32)
-    bary[:, 1:] = uv
-    bary[:, 0] = 1.0 - uv[:, 0] - uv[:, 1]
-    normal = np.einsum("nk,nkc->nc", bary, scene.corner_normals[face])
-    length = np.linalg.norm(normal, axis=1, keepdims=True)
-    normal = np.where(length > 1e-6, normal / np.maximum(length, 1e-6), face_normal)
-    flip = np.einsum("ij,ij->i", face_normal, d) > 0
-    sign = np.where(flip, np.float32(-1.0), np.float32(1.0))[:, None]
-    normal *= sign
-    face_normal = face_normal * sign
-
-    is_table = geometry == scene.table_geometry
-    albedo = scene.geometry_color[geometry]
-    if np.any(is_table):
-        table_points = (points[is_table] - table_pose[:3, 3]) @ table_pose[:3, :3]
-        albedo[is_table] = wood_texture(table_points, texture_seed)
-
     light32 = light.astype(np.float32)
-    n_dot_l = normal @ light32
-    lit = (n_dot_l > 0) & (face_normal @ light32 > 0)
-    if shadows and np.any(lit):
-        lit_index = np.flatnonzero(lit)
-        origins = points[lit_index] + np.float32(_SHADOW_OFFSET) * face_normal[lit_index]
-        blocked = scene.occluded(origins, np.broadcast_to(light32, origins.shape), np.inf)
-        lit[lit_index[blocked]] = False
-    diffuse = np.where(lit, n_dot_l, np.float32(0.0))
-    half = light32 - d / np.linalg.norm(d, axis=1, keepdims=True)
-    half /= np.linalg.norm(half, axis=1, keepdims=True)
-    specular = np.where(lit, np.maximum(np.einsum("ij,ij->i", normal, half), 0.0) ** _SHININESS, np.float32(0.0))
-    strength = np.where(is_table, np.float32(_SPECULAR_TABLE), np.float32(_SPECULAR_OBJECT))
-    linear = albedo * (_AMBIENT + _DIFFUSE * diffuse)[:, None] + (strength * specular)[:, None]
-    out[index] = _encode_srgb255(linear)
+    is_table = hit & (primary["geometry"] == scene.table_geometry)
+    is_object = hit & ~is_table
+    for index, table in ((np.flatnonzero(is_table), True), (np.flatnonzero(is_object), False)):
+        if len(index) == 0:
+            continue
+        d = directions[index]
+        points = d * primary["z"][index][:, None]
+        if table:
+            table_normal = scene.face_normals[0]
+            sign = np.where(d @ table_normal > 0, np.float32(-1.0), np.float32(1.0))[:, None]
+            face_normal = normal = sign * table_normal
+            # camera -> table: Rᵀ(p − t), as einsum (numpy's matmul of (n, 3) by (3, 3) is much slower)
+            rotation = table_pose[:3, :3].astype(np.float32)
+            table_points = np.einsum("ij,jk->ik", points - table_pose[:3, 3].astype(np.float32), rotation)
+            albedo = wood_texture(table_points, texture_seed)
+            strength = np.float32(_SPECULAR_TABLE)
+        else:
+            face = primary["face"][index]
+            uv = primary["uv"][index]
+            corners = scene.corner_normals[face]  # (n, 3, 3)
+            normal = (
+                corners[:, 0] * (1.0 - uv[:, 0] - uv[:, 1])[:, None]
+                + corners[:, 1] * uv[:, 0:1]
+                + corners[:, 2] * uv[:, 1:2]
+            )
+            face_normal = scene.face_normals[face]
+            length = _row_norms(normal)[:, None]
+            normal = np.where(length > 1e-6, normal / np.maximum(length, 1e-6), face_normal)
+            sign = np.where(np.einsum("ij,ij->i", face_normal, d) > 0, np.float32(-1.0), np.float32(1.0))[:, None]
+            normal = normal * sign
+            face_normal = face_normal * sign
+            albedo = scene.geometry_color[primary["geometry"][index]]
+            strength = np.float32(_SPECULAR_OBJECT)
+        n_dot_l = normal @ light32
+        lit = (n_dot_l > 0) & (face_normal @ light32 > 0)
+        if shadows and np.any(lit):
+            lit_index = np.flatnonzero(lit)
+            origins = points[lit_index] + np.float32(_SHADOW_OFFSET) * face_normal[lit_index]
+            blocked = scene.occluded(origins, np.broadcast_to(light32, origins.shape), np.inf)
+            lit[lit_index[blocked]] = False
+        diffuse = np.where(lit, n_dot_l, np.float32(0.0))
+        half = light32 - d / _row_norms(d)[:, None]
+        half /= _row_norms(half)[:, None]
+        n_dot_h = np.maximum(np.einsum("ij,ij->i", np.broadcast_to(normal, half.shape), half), 0.0)
+        specular = np.where(lit, n_dot_h**_SHININESS, np.float32(0.0))
+        linear = albedo * (_AMBIENT + _DIFFUSE * diffuse)[:, None] + (strength * specular)[:, None]
+        out[index] = _encode_srgb255(linear)
     return out
 
 
-def _apply_noise(scene: _Scene, primary: dict[str, Any], camera: CameraIntrinsics, noise: SensorNoise,
-                 rng: np.random.Generator) -> tuple[npt.NDArray[np.uint16], npt.NDArray[np.float64]]:
+def _stereo_occluded(depth: npt.NDArray[Any], focal_baseline: float) -> npt.NDArray[np.bool_]:
+    """Pixels that a second imager at ``(b, 0, 0)`` cannot see, by disparity ordering along rows.
+
+    A surface point seen at column ``u`` with depth ``z`` appears in the second (rectified) image at
+    ``u₂ = u − fx·b/z``. It is hidden there when a point further right in the same row lands at or
+    left of it (``min over u' > u of u₂(u') < u₂(u) − 0.25``): that point is nearer and covers it.
+    This is the image-space form of the shadow-ray test (exact for occluders the first camera
+    sees; surfaces it does not see cannot occlude here).
+
+    Parameters
+    ----------
+    depth : (H, W) float
+        Camera-frame z, metres; ``inf`` where nothing is hit (never occludes).
+    focal_baseline : float
+        ``fx · b``, pixel·metres.
+
+    Returns
+    -------
+    (H, W) bool
+    """
+    width = depth.shape[1]
+    with np.errstate(divide="ignore"):
+        disparity = np.where(np.isfinite(depth) & (depth > 0), focal_baseline / depth, 0.0)
+    column = np.arange(width, dtype=np.float64)
+    second = column - disparity  # u₂ per pixel
+    # suffix minimum over columns strictly to the right
+    right_min = np.minimum.accumulate(second[:, ::-1], axis=1)[:, ::-1]
+    right_min = np.concatenate([right_min[:, 1:], np.full((depth.shape[0], 1), np.inf)], axis=1)
+    return right_min < second - 0.25
+
+
+def _apply_noise(
+    scene: _Scene, primary: dict[str, Any], camera: CameraIntrinsics, noise: SensorNoise, rng: np.random.Generator
+) -> tuple[npt.NDArray[np.uint16], npt.NDArray[np.float64]]:
     """Noisy uint16 depth (H, W) and additive RGB noise (H·W, 3), drawing from ``rng`` in a fixed order."""
     from scipy.ndimage import maximum_filter, minimum_filter
 
@@ -807,7 +890,7 @@ def _apply_noise(scene: _Scene, primary: dict[str, Any], camera: CameraIntrinsic
 
     # 1. lateral jitter: re-cast through jittered pixel positions
     if noise.lateral_sigma_px > 0:
-        jitter = rng.normal(0.0, noise.lateral_sigma_px, size=(2, height, width))
+        jitter = noise.lateral_sigma_px * rng.standard_normal((2, height, width), dtype=np.float32)
         directions = _pixel_directions(camera, jitter[0], jitter[1])
         sensed = scene.cast(directions)
     else:
@@ -815,11 +898,11 @@ def _apply_noise(scene: _Scene, primary: dict[str, Any], camera: CameraIntrinsic
         sensed = primary
     hit = sensed["hit"]
     z = sensed["z"].astype(np.float64).reshape(shape)
-    axial_white = rng.standard_normal(shape)
-    edge_draw = rng.random(shape)
-    mix_draw = rng.random(shape)
-    dropout_draw = rng.random(shape)
-    rgb_noise = rng.normal(0.0, noise.rgb_noise_std, size=(height * width, 3)) if noise.rgb_noise_std > 0 else 0.0
+    axial_white = rng.standard_normal(shape, dtype=np.float32)
+    edge_draw = rng.random(shape, dtype=np.float32)
+    mix_draw = rng.random(shape, dtype=np.float32)
+    dropout_draw = rng.random(shape, dtype=np.float32)
+    rgb_noise = np.float32(noise.rgb_noise_std) * rng.standard_normal((height * width, 3), dtype=np.float32)
 
     valid = hit.reshape(shape).copy()
 
@@ -852,19 +935,15 @@ def _apply_noise(scene: _Scene, primary: dict[str, Any], camera: CameraIntrinsic
     z = np.where(finite, z + noise.axial_sigma(np.where(finite, z, 0.0)) * unit, z)
 
     # 4. holes: stereo occlusion, grazing angles, range, dropout
-    flat_valid = valid.reshape(-1)
-    index = np.flatnonzero(flat_valid)
-    d = directions[index]
-    face_normal = _facing_normals(scene.face_normals[sensed["face"][index]], d)
-    if noise.stereo_baseline > 0 and len(index):
-        points = d * sensed["z"][index].astype(np.float64)[:, None]
-        origins = points + _SHADOW_OFFSET * face_normal
-        towards = np.array([noise.stereo_baseline, 0.0, 0.0]) - origins
-        flat_valid[index[scene.occluded(origins, towards, 1.0)]] = False
-    if noise.grazing_cosine_threshold > 0 and len(index):
-        cosine = np.abs(np.einsum("ij,ij->i", face_normal, d)) / np.linalg.norm(d, axis=1)
+    if noise.stereo_baseline > 0:
+        valid &= ~_stereo_occluded(sensed["z"].reshape(shape), camera.fx * noise.stereo_baseline)
+    if noise.grazing_cosine_threshold > 0:
+        flat_valid = valid.reshape(-1)
+        index = np.flatnonzero(flat_valid)
+        d = directions[index]
+        cosine = np.abs(np.einsum("ij,ij->i", scene.face_normals[sensed["face"][index]], d)) / _row_norms(d)
         flat_valid[index[cosine < noise.grazing_cosine_threshold]] = False
-    valid = flat_valid.reshape(shape)
+        valid = flat_valid.reshape(shape)
     with np.errstate(invalid="ignore"):
         valid &= (z >= noise.min_range) & (z <= noise.max_range)
     valid &= dropout_draw >= noise.dropout_probability

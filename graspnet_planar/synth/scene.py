@@ -62,7 +62,12 @@ def _fcl_bvh(vertices: npt.NDArray[np.float64], faces: npt.NDArray[np.int64]) ->
 
 
 def meshes_overlap(
-    a: SynthObject, pose_a: npt.NDArray[np.float64], b: SynthObject, pose_b: npt.NDArray[np.float64], *, margin: float = 0.0
+    a: SynthObject,
+    pose_a: npt.NDArray[np.float64],
+    b: SynthObject,
+    pose_b: npt.NDArray[np.float64],
+    *,
+    margin: float = 0.0,
 ) -> bool:
     """Whether two posed watertight meshes intersect or one contains the other.
 
@@ -161,7 +166,9 @@ def compose_scene(
     return SceneLayout(tuple(int(i) for i in object_ids), np.stack([poses[k] for k in range(len(objects))]))
 
 
-def _look_at(position: npt.NDArray[np.float64], azimuth: float, target: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+def _look_at(
+    position: npt.NDArray[np.float64], azimuth: float, target: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """Camera → table pose at ``position`` looking at ``target``; image x along the azimuth tangent."""
     forward = target - position
     forward /= np.linalg.norm(forward)

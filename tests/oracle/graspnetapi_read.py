@@ -12,12 +12,11 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "oracle"))
-import graspnetapi_compat  # noqa: E402,F401  (numpy.int etc. before graspnetAPI)
-
-import numpy as np  # noqa: E402
-from graspnetAPI import GraspNet  # noqa: E402
-from graspnetAPI.utils.utils import parse_posevector  # noqa: E402
-from graspnetAPI.utils.xmlhandler import xmlReader  # noqa: E402
+import graspnetapi_compat  # noqa: F401  (numpy.int etc. before graspnetAPI)
+import numpy as np
+from graspnetAPI import GraspNet
+from graspnetAPI.utils.utils import parse_posevector
+from graspnetAPI.utils.xmlhandler import xmlReader
 
 
 def main() -> None:

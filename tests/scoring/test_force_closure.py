@@ -10,7 +10,9 @@ from graspnet_planar import Grasps6D, GripperSpec
 from graspnet_planar.scoring.force_closure import ForceClosure, MeshContactFinder
 
 
-def grasps_closing_along(axes: np.ndarray, centers: np.ndarray, width: float | np.ndarray, depth: float = 0.02) -> Grasps6D:
+def grasps_closing_along(
+    axes: np.ndarray, centers: np.ndarray, width: float | np.ndarray, depth: float = 0.02
+) -> Grasps6D:
     """Grasps whose closing axis is given; approach = any unit vector orthogonal to it."""
     axes = np.asarray(axes, dtype=float)
     axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)

@@ -66,7 +66,9 @@ def test_tree_reads_back(tiny_tree):
         table = ds.table_pose(0, camera, 1)
         for object_id, pose in zip(ann.object_ids, ann.poses, strict=True):
             pts = ds.model(int(object_id)).points
-            in_table = (pts @ pose[:3, :3].T + pose[:3, 3]) @ rigid_inverse(table)[:3, :3].T + rigid_inverse(table)[:3, 3]
+            in_table = (pts @ pose[:3, :3].T + pose[:3, 3]) @ rigid_inverse(table)[:3, :3].T + rigid_inverse(table)[
+                :3, 3
+            ]
             assert abs(in_table[:, 2].min()) < 2e-3
 
 
@@ -140,6 +142,10 @@ def test_writer_round_trip_exact(tmp_path, rng):
     np.testing.assert_array_equal(model.vertices, verts)
     np.testing.assert_array_equal(model.faces, faces)
     np.testing.assert_array_equal(model.points, verts)
+    dense = np.concatenate([verts, verts.mean(axis=0, keepdims=True)])
+    w.model(2, verts, faces, sdf, cloud_mesh=(dense, faces))
+    np.testing.assert_array_equal(ds.model(2).points, dense)
+    np.testing.assert_array_equal(ds.model(2).vertices, verts)
     np.testing.assert_array_equal(ds.model_sdf(2).values, sdf.values)
     # positive labels of a hand-set slot
     one = label_grasps(labels, np.eye(4), 2)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -49,11 +48,8 @@ def oracle_dump(tiny_tree, tmp_path_factory):
 def test_images_and_masks_match(tiny_tree, oracle_dump, camera, view):
     ds = GraspNetDataset(tiny_tree)
     ref = oracle_dump[camera]
-    # graspnetAPI's loadRGB returns BGR (cv2.imread) ... check which by comparing both orders
-    rgb = ds.rgb(0, camera, view)
-    theirs = ref[f"rgb_{view}"]
-    assert theirs.shape == rgb.shape
-    assert np.array_equal(theirs, rgb) or np.array_equal(theirs[:, :, ::-1], rgb)
+    # graspnetAPI's loadRGB converts cv2's BGR to RGB
+    np.testing.assert_array_equal(ref[f"rgb_{view}"], ds.rgb(0, camera, view))
     np.testing.assert_array_equal(ref[f"depth_{view}"], ds.depth(0, camera, view))
     np.testing.assert_array_equal(ref[f"mask_{view}"], ds.label(0, camera, view))
 
