@@ -405,8 +405,9 @@ class PlanarGrasps(_GraspBatch):
     def corners(self) -> npt.NDArray[np.float64]:
         """(n, 4, 2) rectangle corners in pixels, for drawing.
 
-        The rectangle is ``w`` long along the closing axis and ``h`` across it; corners go
-        jaw-1 outer, jaw-2 outer, jaw-2 inner, jaw-1 inner... i.e. counter-clockwise in the image.
+        With ``a = (w/2)(cos θ, sin θ)`` along the closing axis and ``n = (h/2)(−sin θ, cos θ)``
+        across it, the corners are ``c − a − n, c + a − n, c + a + n, c − a + n``; the jaws are the
+        sides 1–2 and 3–0.
         """
         axis = np.stack([np.cos(self.theta), np.sin(self.theta)], axis=1) * (self.w[:, None] / 2.0)
         normal = np.stack([-np.sin(self.theta), np.cos(self.theta)], axis=1) * (self.h[:, None] / 2.0)

@@ -9,6 +9,7 @@ from graspnet_planar.geometry.rotations import (
 from graspnet_planar.geometry.views import (
     GRASP_DEPTHS,
     GRASP_GRID_SHAPE,
+    camera_tilt_deg,
     fibonacci_views,
     in_plane_angles,
     viewpoint_rotations,
@@ -17,6 +18,7 @@ from graspnet_planar.geometry.views import (
 __all__ = [
     "GRASP_DEPTHS",
     "GRASP_GRID_SHAPE",
+    "camera_tilt_deg",
     "fibonacci_views",
     "in_plane_angles",
     "matrix_to_quaternion",

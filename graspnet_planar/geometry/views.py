@@ -10,7 +10,14 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["GRASP_DEPTHS", "GRASP_GRID_SHAPE", "fibonacci_views", "in_plane_angles", "viewpoint_rotations"]
+__all__ = [
+    "GRASP_DEPTHS",
+    "GRASP_GRID_SHAPE",
+    "camera_tilt_deg",
+    "fibonacci_views",
+    "in_plane_angles",
+    "viewpoint_rotations",
+]
 
 #: (views, angles, depths) of GraspNet's dense label grid.
 GRASP_GRID_SHAPE = (300, 12, 4)
@@ -79,3 +86,21 @@ def viewpoint_rotations(approach: npt.ArrayLike, angle: npt.ArrayLike) -> npt.ND
     rx[:, 0, 0] = 1.0
     rx[:, 1, 1], rx[:, 1, 2], rx[:, 2, 1], rx[:, 2, 2] = c, -s, s, c
     return base @ rx
+
+
+def camera_tilt_deg(camera_to_table: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """Angle between each camera's viewing axis (its +z) and the downward table normal, degrees.
+
+    0° is a camera looking straight down at the table (the planar track keeps views under 15°).
+
+    Parameters
+    ----------
+    camera_to_table : (n, 4, 4) or (4, 4) float
+        Camera → table poses (table z up).
+
+    Returns
+    -------
+    (n,) float64
+    """
+    poses = np.asarray(camera_to_table, dtype=np.float64).reshape(-1, 4, 4)
+    return np.degrees(np.arccos(np.clip(-poses[:, 2, 2], -1.0, 1.0)))

@@ -522,6 +522,20 @@ class GraspNetDataset:
     def _image_path(self, scene: int, camera: str, view: int, kind: str, ext: str = "png") -> Path:
         return _camera_dir(self.root, scene, camera) / kind / f"{view:04d}.{ext}"
 
+    def image_bytes(self, scene: int, camera: str, view: int, kind: str) -> bytes:
+        """The encoded file of a view's ``rgb``, ``depth`` or ``label`` image, as stored."""
+        if kind not in ("rgb", "depth", "label"):
+            raise SourceDataError(f"unknown image kind {kind!r}; expected rgb, depth or label")
+        path = self._image_path(scene, camera, view, kind)
+        try:
+            return path.read_bytes()
+        except FileNotFoundError:
+            raise SourceDataError(f"{path}: {kind} image is missing") from None
+
+    def camera_to_table(self, scene: int, camera: str) -> npt.NDArray[np.float64]:
+        """(views, 4, 4) camera → table pose of every view: ``cam0_wrt_table · camera_poses[i]``."""
+        return self.cam0_wrt_table(scene, camera)[None] @ self.camera_poses(scene, camera)
+
     def rgb(self, scene: int, camera: str, view: int) -> npt.NDArray[np.uint8]:
         """(H, W, 3) uint8 RGB image."""
         img = _read_png(self._image_path(scene, camera, view, "rgb"), "RGB")

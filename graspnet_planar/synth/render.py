@@ -25,9 +25,10 @@ whole image and always in the same order, so the same inputs and generator state
 bytes. The constants of the two presets are plausible choices made to mimic the qualitative
 behaviour of each sensor type; **they are not calibrated** against GraspNet-1Billion's cameras.
 
-1. Lateral noise. Every pixel's ray is re-cast through ``(u + δu, v + δv)`` with δ ~ N(0,
-   ``lateral_sigma_px``²) pixels; the depth that follows is that of the jittered ray (silhouettes
-   become ragged by about a pixel). The label image is never jittered.
+1. Lateral noise. Every pixel reports the clean ray-cast reading (depth, face) of the pixel at
+   ``(u + δu, v + δv)`` rounded to the nearest pixel, δ ~ N(0, ``lateral_sigma_px``²) per axis
+   (clipped to the image): silhouettes become ragged by about a pixel, flat regions do not change.
+   The label image and ``clean_depth`` are never displaced.
 2. Depth-discontinuity band. A pixel is on a discontinuity when the depth range (max − min) over
    its 3×3 neighbourhood exceeds ``edge_jump_threshold`` (a neighbour that hits nothing counts as
    an infinite jump); the band is that set dilated by ``edge_band_px − 1`` pixels (about
@@ -42,9 +43,12 @@ behaviour of each sensor type; **they are not calibrated** against GraspNet-1Bil
    pixels err together).
 4. Holes:
    *stereo occlusion* — with ``stereo_baseline = b > 0`` a surface point must also be visible from
-   a second imager at ``(b, 0, 0)`` in the camera frame (a shadow ray towards it), else no reading:
-   this leaves a hole ``≈ fx·b·(1/z_near − 1/z_far)`` pixels wide on the −u side of every object
-   edge, the side a right-hand second imager cannot see;
+   a second, rectified imager at ``(b, 0, 0)`` in the camera frame, else no reading. The test is
+   done in image space by disparity ordering along each row (a point at column ``u`` and depth
+   ``z`` lands at ``u − fx·b/z`` in the second image and is hidden when a point to its right lands
+   at or left of it), on the displaced noise-free depth. This leaves a hole about
+   ``fx·b·(1/z_near − 1/z_far)`` pixels wide on the −u (left) side of every object, the side the
+   second imager cannot see (7 px for a 5 cm step at 0.55/0.6 m with the RealSense intrinsics);
    *grazing angle* — ``|n · r̂| < grazing_cosine_threshold`` for the face normal ``n`` and the unit
    ray ``r̂``;
    *range* — ``z`` outside ``[min_range, max_range]``;
@@ -544,7 +548,7 @@ def wood_texture(points: npt.ArrayLike, seed: int) -> npt.NDArray[np.float32]:
     return np.clip(albedo, 0.0, 1.0)
 
 
-def _separable_gaussian_unit_noise(white: npt.NDArray[np.float64], sigma_px: float) -> npt.NDArray[np.float64]:
+def _separable_gaussian_unit_noise(white: npt.NDArray[Any], sigma_px: float) -> npt.NDArray[Any]:
     """Blur unit white noise by a Gaussian of ``sigma_px`` pixels and rescale to unit variance."""
     from scipy.ndimage import correlate1d
 
@@ -565,8 +569,8 @@ class _Scene:
     ) -> None:
         import open3d as o3d
 
-        self.o3d = o3d
-        self.scene = o3d.t.geometry.RaycastingScene()
+        self.o3d: Any = o3d  # open3d's stubs do not accept numpy arrays; keep it untyped
+        self.scene: Any = o3d.t.geometry.RaycastingScene()
         face_normals: list[npt.NDArray[np.float64]] = []
         corner_normals: list[npt.NDArray[np.float64]] = []
         labels: list[int] = []
@@ -625,7 +629,7 @@ class _Scene:
         self.geometry_label = np.asarray(labels, dtype=np.uint8)
         self.geometry_color = np.asarray(colors, dtype=np.float32)
 
-    def cast(self, directions: npt.NDArray[np.float64]) -> dict[str, npt.NDArray[Any]]:
+    def cast(self, directions: npt.NDArray[np.float32]) -> dict[str, npt.NDArray[Any]]:
         """Cast rays from the camera centre; returns hit mask, z, global face index, uvs, geometry."""
         rays = np.zeros((len(directions), 6), dtype=np.float32)
         rays[:, 3:] = directions
@@ -645,9 +649,7 @@ class _Scene:
             "geometry": geometry_index,
         }
 
-    def occluded(
-        self, origins: npt.NDArray[np.float64], directions: npt.NDArray[np.float64], tfar: float
-    ) -> npt.NDArray[np.bool_]:
+    def occluded(self, origins: npt.NDArray[Any], directions: npt.NDArray[Any], tfar: float) -> npt.NDArray[np.bool_]:
         """Whether anything lies on each segment ``origin + t·direction``, ``0 < t < tfar``."""
         if len(origins) == 0:
             return np.zeros(0, dtype=bool)
@@ -771,7 +773,7 @@ def render_view(
         depth = _quantise(clean_depth, np.isfinite(clean_depth), camera.depth_scale)
     else:
         assert rng is not None  # checked above; narrows the type
-        depth, rgb_noise = _apply_noise(scene, primary, camera, noise, rng)
+        depth, rgb_noise = _apply_noise(scene, primary, directions, camera, noise, rng)
         rgb = rgb + rgb_noise
     rgb8 = np.clip(np.rint(rgb), 0, 255).astype(np.uint8).reshape(height, width, 3)
     logger.debug(
@@ -791,61 +793,82 @@ def _shade(
 ) -> npt.NDArray[np.float32]:
     """(H·W, 3) sRGB colour in 0..255 (float32, not yet rounded).
 
-    Table pixels (most of the image) take a short path: one constant normal, the wood albedo.
-    Object pixels interpolate corner normals with the hit's barycentric coordinates.
+    Table pixels (most of the image) take a short path: one normal, the wood albedo. Object
+    pixels interpolate corner normals with the hit's barycentric coordinates.
     """
     out = np.empty((len(directions), 3), dtype=np.float32)
     out[:] = np.asarray(_BACKGROUND_SRGB, dtype=np.float32) * 255.0
     hit = primary["hit"]
     light32 = light.astype(np.float32)
     is_table = hit & (primary["geometry"] == scene.table_geometry)
-    is_object = hit & ~is_table
-    for index, table in ((np.flatnonzero(is_table), True), (np.flatnonzero(is_object), False)):
-        if len(index) == 0:
-            continue
+    index = np.flatnonzero(is_table)
+    if len(index):
         d = directions[index]
         points = d * primary["z"][index][:, None]
-        if table:
-            table_normal = scene.face_normals[0]
-            sign = np.where(d @ table_normal > 0, np.float32(-1.0), np.float32(1.0))[:, None]
-            face_normal = normal = sign * table_normal
-            # camera -> table: Rᵀ(p − t), as einsum (numpy's matmul of (n, 3) by (3, 3) is much slower)
-            rotation = table_pose[:3, :3].astype(np.float32)
-            table_points = np.einsum("ij,jk->ik", points - table_pose[:3, 3].astype(np.float32), rotation)
-            albedo = wood_texture(table_points, texture_seed)
-            strength = np.float32(_SPECULAR_TABLE)
-        else:
-            face = primary["face"][index]
-            uv = primary["uv"][index]
-            corners = scene.corner_normals[face]  # (n, 3, 3)
-            normal = (
-                corners[:, 0] * (1.0 - uv[:, 0] - uv[:, 1])[:, None]
-                + corners[:, 1] * uv[:, 0:1]
-                + corners[:, 2] * uv[:, 1:2]
-            )
-            face_normal = scene.face_normals[face]
-            length = _row_norms(normal)[:, None]
-            normal = np.where(length > 1e-6, normal / np.maximum(length, 1e-6), face_normal)
-            sign = np.where(np.einsum("ij,ij->i", face_normal, d) > 0, np.float32(-1.0), np.float32(1.0))[:, None]
-            normal = normal * sign
-            face_normal = face_normal * sign
-            albedo = scene.geometry_color[primary["geometry"][index]]
-            strength = np.float32(_SPECULAR_OBJECT)
+        # every camera ray meets the plane from the camera's side: one facing normal for all pixels
+        normal = scene.face_normals[0]
+        if float(normal @ table_pose[:3, 3]) > 0:
+            normal = -normal
+        rotation = table_pose[:3, :3].astype(np.float32)
+        # camera → table: Rᵀ(p − t), as einsum (numpy's matmul of (n, 3) by (3, 3) is much slower)
+        albedo = wood_texture(np.einsum("ij,jk->ik", points - table_pose[:3, 3].astype(np.float32), rotation),
+                              texture_seed)  # fmt: skip
+        n_dot_l = np.float32(normal @ light32)
+        lit = np.full(len(index), n_dot_l > 0)
+        if shadows and n_dot_l > 0:
+            origins = points + np.float32(_SHADOW_OFFSET) * normal
+            lit &= ~scene.occluded(origins, np.broadcast_to(light32, origins.shape), np.inf)
+        inverse_length = 1.0 / _row_norms(d)
+        n_dot_v = -(d @ normal) * inverse_length
+        l_dot_v = -(d @ light32) * inverse_length
+        n_dot_h = (n_dot_l + n_dot_v) / np.sqrt(np.maximum(2.0 + 2.0 * l_dot_v, 1e-12))
+        diffuse = np.where(lit, n_dot_l, np.float32(0.0))
+        out[index] = _finish(albedo, diffuse, lit, n_dot_h, _SPECULAR_TABLE)
+    index = np.flatnonzero(hit & ~is_table)
+    if len(index):
+        d = directions[index]
+        points = d * primary["z"][index][:, None]
+        face = primary["face"][index]
+        uv = primary["uv"][index]
+        corners = scene.corner_normals[face]  # (n, 3, 3)
+        normal = (
+            corners[:, 0] * (1.0 - uv[:, 0] - uv[:, 1])[:, None]
+            + corners[:, 1] * uv[:, 0:1]
+            + corners[:, 2] * uv[:, 1:2]
+        )
+        face_normal = scene.face_normals[face]
+        length = _row_norms(normal)[:, None]
+        normal = np.where(length > 1e-6, normal / np.maximum(length, 1e-6), face_normal)
+        sign = np.where(np.einsum("ij,ij->i", face_normal, d) > 0, np.float32(-1.0), np.float32(1.0))[:, None]
+        normal = normal * sign
+        face_normal = face_normal * sign
         n_dot_l = normal @ light32
         lit = (n_dot_l > 0) & (face_normal @ light32 > 0)
         if shadows and np.any(lit):
             lit_index = np.flatnonzero(lit)
             origins = points[lit_index] + np.float32(_SHADOW_OFFSET) * face_normal[lit_index]
-            blocked = scene.occluded(origins, np.broadcast_to(light32, origins.shape), np.inf)
-            lit[lit_index[blocked]] = False
-        diffuse = np.where(lit, n_dot_l, np.float32(0.0))
+            lit[lit_index[scene.occluded(origins, np.broadcast_to(light32, origins.shape), np.inf)]] = False
         half = light32 - d / _row_norms(d)[:, None]
         half /= _row_norms(half)[:, None]
-        n_dot_h = np.maximum(np.einsum("ij,ij->i", np.broadcast_to(normal, half.shape), half), 0.0)
-        specular = np.where(lit, n_dot_h**_SHININESS, np.float32(0.0))
-        linear = albedo * (_AMBIENT + _DIFFUSE * diffuse)[:, None] + (strength * specular)[:, None]
-        out[index] = _encode_srgb255(linear)
+        n_dot_h = np.einsum("ij,ij->i", normal, half)
+        diffuse = np.where(lit, n_dot_l, np.float32(0.0))
+        albedo = scene.geometry_color[primary["geometry"][index]]
+        out[index] = _finish(albedo, diffuse, lit, n_dot_h, _SPECULAR_OBJECT)
     return out
+
+
+def _finish(
+    albedo: npt.NDArray[np.float32],
+    diffuse: npt.NDArray[np.float32],
+    lit: npt.NDArray[np.bool_],
+    n_dot_h: npt.NDArray[np.float32],
+    specular_strength: float,
+) -> npt.NDArray[np.float32]:
+    """Ambient + Lambert + Blinn-Phong in linear light, encoded as sRGB 0..255."""
+    specular = np.where(lit, np.maximum(n_dot_h, np.float32(0.0)) ** np.float32(_SHININESS), np.float32(0.0))
+    linear = albedo * (np.float32(_AMBIENT) + np.float32(_DIFFUSE) * diffuse)[:, None]
+    linear += (np.float32(specular_strength) * specular)[:, None]
+    return _encode_srgb255(linear)
 
 
 def _stereo_occluded(depth: npt.NDArray[Any], focal_baseline: float) -> npt.NDArray[np.bool_]:
@@ -880,24 +903,33 @@ def _stereo_occluded(depth: npt.NDArray[Any], focal_baseline: float) -> npt.NDAr
 
 
 def _apply_noise(
-    scene: _Scene, primary: dict[str, Any], camera: CameraIntrinsics, noise: SensorNoise, rng: np.random.Generator
-) -> tuple[npt.NDArray[np.uint16], npt.NDArray[np.float64]]:
+    scene: _Scene,
+    primary: dict[str, Any],
+    directions: npt.NDArray[np.float32],
+    camera: CameraIntrinsics,
+    noise: SensorNoise,
+    rng: np.random.Generator,
+) -> tuple[npt.NDArray[np.uint16], npt.NDArray[np.float32]]:
     """Noisy uint16 depth (H, W) and additive RGB noise (H·W, 3), drawing from ``rng`` in a fixed order."""
     from scipy.ndimage import maximum_filter, minimum_filter
 
     height, width = int(camera.height), int(camera.width)
     shape = (height, width)
 
-    # 1. lateral jitter: re-cast through jittered pixel positions
+    # 1. lateral noise: every pixel reports the ray of a pixel displaced by a rounded Gaussian offset
     if noise.lateral_sigma_px > 0:
         jitter = noise.lateral_sigma_px * rng.standard_normal((2, height, width), dtype=np.float32)
-        directions = _pixel_directions(camera, jitter[0], jitter[1])
-        sensed = scene.cast(directions)
+        rows = np.clip(np.rint(np.arange(height, dtype=np.float32)[:, None] + jitter[1]), 0, height - 1)
+        cols = np.clip(np.rint(np.arange(width, dtype=np.float32)[None, :] + jitter[0]), 0, width - 1)
+        source = (rows.astype(np.int64) * width + cols.astype(np.int64)).reshape(-1)
+        hit = primary["hit"][source]
+        z = primary["z"][source].astype(np.float64).reshape(shape)
+        face = primary["face"][source]
+        directions = directions[source]
     else:
-        directions = _pixel_directions(camera)
-        sensed = primary
-    hit = sensed["hit"]
-    z = sensed["z"].astype(np.float64).reshape(shape)
+        hit = primary["hit"]
+        z = primary["z"].astype(np.float64).reshape(shape)
+        face = primary["face"]
     axial_white = rng.standard_normal(shape, dtype=np.float32)
     edge_draw = rng.random(shape, dtype=np.float32)
     mix_draw = rng.random(shape, dtype=np.float32)
@@ -905,6 +937,7 @@ def _apply_noise(
     rgb_noise = np.float32(noise.rgb_noise_std) * rng.standard_normal((height * width, 3), dtype=np.float32)
 
     valid = hit.reshape(shape).copy()
+    geometric_depth = np.where(valid, z, np.inf)  # the displaced, noise-free depth
 
     # 2. the discontinuity band: holes and flying pixels
     if noise.edge_band_px > 0:
@@ -936,12 +969,12 @@ def _apply_noise(
 
     # 4. holes: stereo occlusion, grazing angles, range, dropout
     if noise.stereo_baseline > 0:
-        valid &= ~_stereo_occluded(sensed["z"].reshape(shape), camera.fx * noise.stereo_baseline)
+        valid &= ~_stereo_occluded(geometric_depth, camera.fx * noise.stereo_baseline)
     if noise.grazing_cosine_threshold > 0:
         flat_valid = valid.reshape(-1)
         index = np.flatnonzero(flat_valid)
         d = directions[index]
-        cosine = np.abs(np.einsum("ij,ij->i", scene.face_normals[sensed["face"][index]], d)) / _row_norms(d)
+        cosine = np.abs(np.einsum("ij,ij->i", scene.face_normals[face[index]], d)) / _row_norms(d)
         flat_valid[index[cosine < noise.grazing_cosine_threshold]] = False
         valid = flat_valid.reshape(shape)
     with np.errstate(invalid="ignore"):

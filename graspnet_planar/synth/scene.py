@@ -20,19 +20,13 @@ from graspnet_planar.geometry.rotations import rigid_inverse
 from graspnet_planar.synth.objects import SynthObject
 
 __all__ = [
-    "PLANAR_TILT_DEG",
     "SceneLayout",
     "camera_trajectory",
     "compose_scene",
     "meshes_overlap",
-    "view_tilt_deg",
 ]
 
 log = logging.getLogger(__name__)
-
-#: The planar track's view rule: the camera's viewing axis within this angle of the table normal.
-PLANAR_TILT_DEG = 15.0
-
 
 @dataclass(frozen=True, eq=False)
 class SceneLayout:
@@ -211,14 +205,3 @@ def camera_trajectory(
         position = tgt + r * np.array([np.sin(t) * np.cos(a), np.sin(t) * np.sin(a), np.cos(t)])
         poses.append(_look_at(position, a, tgt))
     return np.stack(poses)
-
-
-def view_tilt_deg(camera_to_table: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-    """Angle between each camera's viewing axis (+z) and the downward table normal, degrees.
-
-    Parameters
-    ----------
-    camera_to_table : (n, 4, 4) or (4, 4) float
-    """
-    poses = np.asarray(camera_to_table, dtype=np.float64).reshape(-1, 4, 4)
-    return np.degrees(np.arccos(np.clip(-poses[:, 2, 2], -1.0, 1.0)))

@@ -13,7 +13,8 @@ from graspnet_planar.scoring.force_closure import ForceClosure, MeshContactFinde
 from graspnet_planar.scoring.scene import CollisionScene, PosedMesh
 from graspnet_planar.synth.labels import LabelConfig, object_grasp_labels
 from graspnet_planar.synth.objects import FAMILIES, load_mesh_folder, procedural_objects
-from graspnet_planar.synth.scene import camera_trajectory, compose_scene, meshes_overlap, view_tilt_deg
+from graspnet_planar.geometry.views import camera_tilt_deg
+from graspnet_planar.synth.scene import camera_trajectory, compose_scene, meshes_overlap
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +89,7 @@ def test_camera_trajectory():
     rot = poses[:, :3, :3]
     np.testing.assert_allclose(np.einsum("nji,njk->nik", rot, rot), np.broadcast_to(np.eye(3), (256, 3, 3)), atol=1e-12)
     np.testing.assert_allclose(np.linalg.det(rot), 1.0)
-    tilt = view_tilt_deg(poses)
+    tilt = camera_tilt_deg(poses)
     assert tilt[0] == pytest.approx(0.0, abs=1e-9)
     assert 0.4 <= np.mean(tilt < 15.0) <= 0.5
     # every camera looks at the target and sits above the table
