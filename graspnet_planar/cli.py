@@ -42,9 +42,11 @@ def main(verbose: int) -> None:
 @click.option("--seed", default=0, show_default=True, help="Random seed (same seed, same result).")
 def demo(out: str, n_grasps: int, seed: int) -> None:
     """Write a small synthetic dataset, read a view back, score grasps, print what happened."""
-    from graspnet_planar.demo import run_demo
+    from graspnet_planar.demo import run_demo, run_pipeline_demo
 
     for line in run_demo(out, n_grasps=n_grasps, seed=seed):
+        click.echo(line)
+    for line in run_pipeline_demo(out):
         click.echo(line)
 
 
@@ -104,6 +106,133 @@ def synth(out: str, scenes: str, views: int, objects_per_scene: int, num_objects
         f"{summary['positive_slots']:,} force-closure slots), {summary['scenes']} scenes, "
         f"{summary['views']} views in {time.perf_counter() - t0:.1f} s"
     )
+
+
+def _print_table(rows: list[dict[str, object]]) -> None:
+    click.echo(
+        f"{'split':<13} {'camera':<10} {'scenes':>6} {'images':>7} {'objects/image':>14} "
+        f"{'grasps/image':>13} {'total grasps':>13}"
+    )
+    for r in rows:
+        click.echo(
+            f"{r['split']:<13} {r['camera']:<10} {r['scenes']:>6} {r['images']:>7} {r['objects_per_image']:>14.1f} "
+            f"{r['grasps_per_image']:>13.1f} {r['total_grasps']:>13,}"
+        )
+
+
+@main.command()
+@click.argument("root", type=click.Path(exists=True, file_okay=False))
+@click.option("--camera", type=click.Choice(["realsense", "kinect"]), required=True)
+@click.option("--scenes", default="0-99", show_default=True, help="Scene ids, e.g. 0-99 or 0,5,7-9.")
+@click.option("--out", required=True, type=click.Path(file_okay=False), help="Shard folder.")
+@click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False), help="TOML build config.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override a config key (repeatable).")
+@click.option("--jobs", "-j", default=1, show_default=True, help="Parallel scene jobs.")
+@click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True)
+@click.option("--scheduler", default=None, help="Dask scheduler address (default: a LocalCluster on 127.0.0.1).")
+def build(root: str, camera: str, scenes: str, out: str, config_path: str | None, overrides: tuple[str, ...],
+          jobs: int, executor: str, scheduler: str | None) -> None:  # fmt: skip
+    """Build GraspNet-Planar shards (MCAP + manifest) from the GraspNet tree at ROOT."""
+    import time
+
+    from tqdm import tqdm
+
+    from graspnet_planar.build import plan_shards, run_build
+    from graspnet_planar.config import config_hash, load_config
+    from graspnet_planar.executors import make_executor
+    from graspnet_planar.ranges import parse_id_ranges
+
+    config = load_config(config_path, overrides)
+    plans = plan_shards(root, camera, parse_id_ranges(scenes, what="--scenes"), config)
+    n_views = sum(len(p.views) for p in plans)
+    click.echo(
+        f"building {len(plans)} shards ({n_views} views with camera tilt < {config.views.max_tilt_deg:g}°) "
+        f"from {root} into {out}, config {config_hash(config)}"
+    )
+    t0 = time.perf_counter()
+    with (
+        tqdm(total=len(plans), desc="scenes", unit="scene") as bar_s,
+        tqdm(total=n_views, desc="views", unit="view") as bar_v,
+        make_executor(executor, jobs=jobs, scheduler=scheduler) as pool,
+    ):
+
+        def on_shard(plan, summary, error):  # type: ignore[no-untyped-def]
+            bar_s.update()
+            bar_v.update(len(plan.views))
+            if error:
+                tqdm.write(f"scene {plan.scene} ({plan.camera}) failed: {error}")
+
+        result = run_build(root, out, plans, config, pool, on_shard=on_shard,
+                           extra={"source": str(root), "command": "build"})  # fmt: skip
+    seconds = time.perf_counter() - t0
+    grasps = sum(s.grasps for s in result.built + result.skipped)
+    click.echo(
+        f"{len(result.built)} shards built, {len(result.skipped)} already complete (skipped), "
+        f"{len(result.failed)} failed; {grasps:,} grasps; {seconds:.1f} s"
+    )
+    if result.failed:
+        for plan, message in result.failed:
+            click.echo(f"  failed: scene {plan.scene} {plan.camera}: {message}", err=True)
+        click.echo("no manifest written; fix the causes above and rerun the same command to finish", err=True)
+        sys.exit(1)
+    click.echo(f"manifest: {result.manifest}")
+
+
+@main.command()
+@click.argument("shards", type=click.Path(exists=True, file_okay=False))
+def inspect(shards: str) -> None:
+    """Per split: images, objects/image, grasps/image, total grasps (the paper's Table I row)."""
+    from graspnet_planar.build import summarize_shards
+
+    _print_table(summarize_shards(shards))
+
+
+@main.command()
+@click.argument("shards", type=click.Path(exists=True, file_okay=False))
+def verify(shards: str) -> None:
+    """Check a shard folder: manifest vs files, sizes and SHA-256, every view decodes."""
+    from graspnet_planar.shards import verify_shards
+
+    problems = verify_shards(shards)
+    if problems:
+        for p in problems:
+            click.echo(f"problem: {p}", err=True)
+        click.echo(f"{len(problems)} problems in {shards}", err=True)
+        sys.exit(1)
+    click.echo(f"{shards}: OK")
+
+
+@main.command()
+@click.argument("shards", type=click.Path(exists=True, file_okay=False))
+@click.option("--scene", type=int, required=True)
+@click.option("--view", type=int, required=True)
+@click.option("--camera", type=click.Choice(["realsense", "kinect"]), default=None,
+              help="Which camera's shard (needed when the folder holds both).")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="PNG to write.")
+@click.option("--max-grasps", default=200, show_default=True, help="Draw the best N grasps (0 = all).")
+def show(shards: str, scene: int, view: int, camera: str | None, out_path: str, max_grasps: int) -> None:
+    """Draw a view's rectangles on its RGB image, coloured by score (blue 0 → red 1)."""
+    from pathlib import Path
+
+    from PIL import Image
+
+    from graspnet_planar.errors import SourceDataError
+    from graspnet_planar.shards import ShardReader, shard_name
+    from graspnet_planar.visualize import draw_planar_grasps
+
+    cameras = [camera] if camera else ["realsense", "kinect"]
+    found = [Path(shards) / shard_name(scene, c) for c in cameras if (Path(shards) / shard_name(scene, c)).exists()]
+    if not found:
+        raise SourceDataError(f"{shards}: no shard for scene {scene} ({', '.join(cameras)})")
+    if len(found) > 1:
+        raise SourceDataError(f"{shards}: scene {scene} has shards for both cameras; pass --camera")
+    with ShardReader(found[0]) as reader:
+        if view not in reader.view_ids():
+            raise SourceDataError(f"{found[0]}: no view {view}; views: {reader.view_ids()}")
+        v = reader.read_view(view)
+    image = draw_planar_grasps(v.rgb(), v.grasps, max_grasps=max_grasps or None)
+    Image.fromarray(image).save(out_path)
+    click.echo(f"wrote {out_path}: scene {scene} view {view}, {len(v.grasps)} grasps ({min(len(v.grasps), max_grasps or len(v.grasps))} drawn)")
 
 
 if __name__ == "__main__":

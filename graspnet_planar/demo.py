@@ -4,8 +4,9 @@ Today: ``synth`` writes a small GraspNet-layout dataset to disk (procedural obje
 rendered RGB-D views, dense 6-DoF labels); the reader loads one view back (images, poses, the
 view's positive labels as graspnetAPI's ``loadGrasp`` would return them); candidate top-down
 grasps are scored with the collision engine (exact mesh backend) and the force-closure engine
-(mesh ray casts, checked against the dataset's SDFs with dex-net's march); the survivors are
-printed as 6-D rectangles.
+(mesh ray casts, checked against the dataset's SDFs with dex-net's march); then the label
+pipeline builds GraspNet-Planar shards from the dataset (``build``), summarises them as the
+paper's Table I (``inspect``), checks them (``verify``) and draws a view (``show``).
 """
 
 from __future__ import annotations
@@ -26,11 +27,11 @@ __all__ = ["DEMO_SYNTH", "run_demo"]
 def _demo_config():  # type: ignore[no-untyped-def]
     from graspnet_planar.synth.generate import SynthConfig
 
-    return SynthConfig(scenes=(0,), views=4, objects_per_scene=4, num_objects=4, label_density="tiny", seed=0,
+    return SynthConfig(scenes=(0, 100), views=4, objects_per_scene=4, num_objects=5, label_density="tiny", seed=0,
                        cameras=("realsense",))  # fmt: skip
 
 
-DEMO_SYNTH = "1 scene, 4 RealSense views, 4 procedural objects, tiny label density, seed 0"
+DEMO_SYNTH = "scenes 0 (train) and 100 (test_seen), 4 RealSense views each, 5 procedural objects, tiny labels"
 
 
 def _candidate_grasps(models: list[ObjectModel], poses: np.ndarray, n: int, rng: np.random.Generator) -> Grasps6D:
@@ -66,19 +67,30 @@ def run_demo(out: str | Path = "demo-output", n_grasps: int = 2000, seed: int = 
     from graspnet_planar.scoring.sdf import SdfContactFinder
     from graspnet_planar.synth.generate import generate_dataset
 
+    import dataclasses
+    import json
+    import shutil
+
     root = Path(out) / "graspnet"
     yield f"GraspNet-Planar demo — dataset: {root}"
-    if not (root / "collision_label").is_dir():
+    config = _demo_config()
+    stamp = root / ".demo-synth-config.json"
+    wanted = json.dumps(dataclasses.asdict(config), sort_keys=True, default=str)
+    if stamp.exists() and stamp.read_text() == wanted:
+        yield "  synth: dataset already on disk (delete the folder to regenerate)"
+    else:
+        if root.exists():
+            shutil.rmtree(root)
+        shutil.rmtree(Path(out) / "shards", ignore_errors=True)
         t0 = time.perf_counter()
         yield f"  synth: writing a GraspNet-layout dataset ({DEMO_SYNTH}) ..."
-        summary = generate_dataset(root, _demo_config(), jobs=2)
+        summary = generate_dataset(root, config, jobs=2)
+        stamp.write_text(wanted)
         yield (
             f"  synth: {summary['objects']} objects, {summary['label_points']} label points, "
             f"{summary['positive_slots']:,} force-closure label slots, {summary['views']} views "
             f"in {time.perf_counter() - t0:.1f} s"
         )
-    else:
-        yield "  synth: dataset already on disk (delete the folder to regenerate)"
 
     ds = GraspNetDataset(root)
     scene, camera, view = 0, "realsense", 0
@@ -146,4 +158,55 @@ def run_demo(out: str | Path = "demo-output", n_grasps: int = 2000, seed: int = 
         yield (
             f"  {planar.u[i]:8.1f} {planar.v[i]:8.1f} {planar.d[i]:7.3f} {planar.w[i]:7.1f} {planar.h[i]:6.1f} "
             f"{np.degrees(planar.theta[i]):7.1f} {planar.friction_coefficient[i]:5.1f} {planar.object_id[i]:>7}"
+        )
+
+
+def run_pipeline_demo(out: str | Path = "demo-output") -> Iterator[str]:
+    """build → inspect → verify → show on the demo dataset; yields the lines to print."""
+    from PIL import Image
+
+    from graspnet_planar.build import plan_shards, run_build, summarize_shards
+    from graspnet_planar.config import config_hash, load_config
+    from graspnet_planar.executors import make_executor
+    from graspnet_planar.shards import ShardReader, shard_name, verify_shards
+    from graspnet_planar.visualize import draw_planar_grasps
+
+    root = Path(out) / "graspnet"
+    shard_dir = Path(out) / "shards"
+    config = load_config()
+    plans = plan_shards(root, "realsense", [0, 100], config)
+    t0 = time.perf_counter()
+    with make_executor("local", jobs=2) as pool:
+        result = run_build(root, shard_dir, plans, config, pool)
+    views = sum(len(p.views) for p in plans)
+    yield ""
+    yield (
+        f"  build: {len(result.built)} shards built, {len(result.skipped)} already complete, {len(result.failed)} failed "
+        f"({views} views with camera tilt < {config.views.max_tilt_deg:g}°, config {config_hash(config)}) "
+        f"in {time.perf_counter() - t0:.1f} s -> {shard_dir}"
+    )
+    for plan, message in result.failed:
+        yield f"  build failed: scene {plan.scene}: {message}"
+    if result.failed:
+        return
+    yield "  inspect (the GraspNet-Planar row of the DGCAN paper's Table I, on the demo data):"
+    yield f"    {'split':<13} {'images':>7} {'objects/image':>14} {'grasps/image':>13} {'total grasps':>13}"
+    for row in summarize_shards(shard_dir):
+        yield (
+            f"    {row['split']:<13} {row['images']:>7} {row['objects_per_image']:>14.1f} "
+            f"{row['grasps_per_image']:>13.1f} {row['total_grasps']:>13,}"
+        )
+    problems = verify_shards(shard_dir)
+    yield f"  verify: {'OK' if not problems else f'{len(problems)} problems: ' + '; '.join(problems[:3])}"
+    with ShardReader(shard_dir / shard_name(0, "realsense")) as reader:
+        view = reader.read_view(reader.view_ids()[0])
+    picture = Path(out) / "scene_0000_realsense_view.png"
+    Image.fromarray(draw_planar_grasps(view.rgb(), view.grasps, max_grasps=150)).save(picture)
+    best = view.grasps[int(view.grasps.score.argmax())] if len(view.grasps) else None
+    yield f"  show: {picture} (scene 0 view {view.view}: {len(view.grasps)} rectangles, blue = score 0 → red = 1)"
+    if best is not None:
+        yield (
+            f"  best label: u {best.u[0]:.1f} v {best.v[0]:.1f} px, d {best.d[0]:.3f} m, w {best.w[0]:.1f} px, "
+            f"h {best.h[0]:.1f} px, θ {np.degrees(best.theta[0]):.1f}°, μ {best.friction_coefficient[0]:.1f}, "
+            f"object {best.object_id[0]}"
         )

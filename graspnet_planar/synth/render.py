@@ -109,7 +109,7 @@ MAX_OBJECT_ID = 254
 #: Faces meeting at less than this angle share interpolated shading normals.
 SMOOTH_SHADING_CREASE_ANGLE = np.deg2rad(30.0)
 
-_POSE_TOLERANCE = 1e-6
+_POSE_TOLERANCE = 1e-5  # the same as graspnet_planar.grasps.ROTATION_TOLERANCE
 _AMBIENT = 0.28
 _DIFFUSE = 0.85
 _SPECULAR_OBJECT = 0.12
@@ -138,7 +138,7 @@ def _check_pose(pose: npt.ArrayLike, what: str) -> npt.NDArray[np.float64]:
     return p
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RenderObject:
     """One triangle mesh placed in the camera frame.
 
@@ -192,7 +192,7 @@ class RenderObject:
         object.__setattr__(self, "color", color)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class RenderedView:
     """One rendered RGB-D frame.
 
@@ -484,19 +484,15 @@ def _value_noise(lattice: npt.NDArray[np.float32], x: npt.NDArray[Any], y: npt.N
     return a + ty * (b - a)
 
 
-def _fbm(lattice: npt.NDArray[np.float32], x: npt.NDArray[Any], y: npt.NDArray[Any], octaves: int) -> Any:
-    total = np.zeros(x.shape, dtype=np.float32)
-    amplitude, norm = 1.0, 0.0  # python floats; cast per octave so that the sum stays float32
-    for octave in range(octaves):
-        scale = 2.0**octave
-        total += np.float32(amplitude) * _value_noise(
-            lattice,
-            x * np.float32(scale) + np.float32(17.3 * octave),
-            y * np.float32(scale) + np.float32(31.7 * octave),
-        )
-        norm += amplitude
-        amplitude *= 0.5
-    return total / np.float32(norm)
+def _value_noise_1d(lattice: npt.NDArray[np.float32], x: npt.NDArray[Any]) -> Any:
+    """Smooth periodic 1-D value noise in [0, 1] (float32); ``len(lattice)`` is a power of two."""
+    n = len(lattice)
+    xf = np.floor(x)
+    t = (x - xf).astype(np.float32)
+    t = t * t * (3.0 - 2.0 * t)
+    i0 = xf.astype(np.int64) & (n - 1)
+    a = lattice.take(i0)
+    return a + t * (lattice.take((i0 + 1) & (n - 1)) - a)
 
 
 def wood_texture(points: npt.ArrayLike, seed: int) -> npt.NDArray[np.float32]:
@@ -530,11 +526,11 @@ def wood_texture(points: npt.ArrayLike, seed: int) -> npt.NDArray[np.float32]:
     params = plank_params[plank & 255]
     across = y - plank_float * plank_width  # metres from the plank's lower edge
     along = x + params[:, 0] * np.float32(3.0)  # each plank shows a different stretch of the tree
-    warp = _fbm(lattices[0], along * np.float32(3.0), across * np.float32(3.0) + plank_float * np.float32(5.0), 2)
+    warp = _value_noise(lattices[0], along * np.float32(3.0), across * np.float32(3.0) + plank_float * np.float32(5.0))
     ring_frequency = np.float32(45.0) + np.float32(20.0) * params[:, 1]
     rings = np.sin(np.float32(2 * np.pi) * (across * ring_frequency + np.float32(5.0) * warp + np.float32(0.8) * along))
     grain = (np.float32(0.5) + np.float32(0.5) * rings) ** 3
-    streaks = _value_noise(lattices[1], along * np.float32(6.0), across * np.float32(260.0))
+    streaks = _value_noise_1d(lattices[1].ravel(), across * np.float32(260.0) + np.float32(2.0) * warp)
     blotches = _value_noise(lattices[2], along * np.float32(2.0), across * np.float32(8.0) + plank_float)
     mix = np.clip(
         np.float32(0.45) * grain + np.float32(0.45) * streaks + np.float32(0.25) * (blotches - np.float32(0.5)), 0, 1
@@ -679,17 +675,6 @@ def _row_norms(vectors: npt.NDArray[Any]) -> npt.NDArray[Any]:
     return np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
 
 
-def _facing_normals(
-    normals: npt.NDArray[np.float64],
-    directions: npt.NDArray[np.float64],
-    reference: npt.NDArray[np.float64] | None = None,
-) -> npt.NDArray[np.float64]:
-    """Flip normals so that they face the camera (``reference · direction < 0``)."""
-    ref = normals if reference is None else reference
-    flip = np.einsum("ij,ij->i", ref, directions) > 0
-    return np.where(flip[:, None], -normals, normals)
-
-
 def _quantise(z: npt.NDArray[Any], valid: npt.NDArray[np.bool_], depth_scale: float) -> npt.NDArray[np.uint16]:
     units = np.zeros(z.shape, dtype=np.float64)
     np.multiply(z, depth_scale, out=units, where=valid)
@@ -752,8 +737,11 @@ def render_view(
     sx, sy = (float(s) for s in table_size)
     if not (np.isfinite(sx) and np.isfinite(sy) and sx > 0 and sy > 0):
         raise GeometryError(f"table_size must be two positive lengths, got {table_size!r}")
-    if noise is not None and not isinstance(rng, np.random.Generator):
-        raise ConfigError("render_view: a numpy.random.Generator `rng` is required when `noise` is given")
+    noise_rng: np.random.Generator | None = None
+    if noise is not None:
+        if not isinstance(rng, np.random.Generator):
+            raise ConfigError("render_view: a numpy.random.Generator `rng` is required when `noise` is given")
+        noise_rng = rng
     light_table = np.asarray(light_direction, dtype=np.float64).reshape(3)
     if not (np.all(np.isfinite(light_table)) and np.linalg.norm(light_table) > 0):
         raise ConfigError(f"light_direction must be a finite non-zero 3-vector, got {light_direction!r}")
@@ -769,11 +757,10 @@ def render_view(
 
     rgb = _shade(scene, primary, directions, light, table_pose, table_texture_seed, shadows)
 
-    if noise is None:
+    if noise is None or noise_rng is None:
         depth = _quantise(clean_depth, np.isfinite(clean_depth), camera.depth_scale)
     else:
-        assert rng is not None  # checked above; narrows the type
-        depth, rgb_noise = _apply_noise(scene, primary, directions, camera, noise, rng)
+        depth, rgb_noise = _apply_noise(scene, primary, directions, camera, noise, noise_rng)
         rgb = rgb + rgb_noise
     rgb8 = np.clip(np.rint(rgb), 0, 255).astype(np.uint8).reshape(height, width, 3)
     logger.debug(
@@ -923,12 +910,12 @@ def _apply_noise(
         cols = np.clip(np.rint(np.arange(width, dtype=np.float32)[None, :] + jitter[0]), 0, width - 1)
         source = (rows.astype(np.int64) * width + cols.astype(np.int64)).reshape(-1)
         hit = primary["hit"][source]
-        z = primary["z"][source].astype(np.float64).reshape(shape)
+        z = primary["z"][source].reshape(shape)
         face = primary["face"][source]
         directions = directions[source]
     else:
         hit = primary["hit"]
-        z = primary["z"].astype(np.float64).reshape(shape)
+        z = primary["z"].reshape(shape)
         face = primary["face"]
     axial_white = rng.standard_normal(shape, dtype=np.float32)
     edge_draw = rng.random(shape, dtype=np.float32)
@@ -941,7 +928,7 @@ def _apply_noise(
 
     # 2. the discontinuity band: holes and flying pixels
     if noise.edge_band_px > 0:
-        filled = np.where(valid, z, _NO_RETURN_DEPTH)
+        filled = np.where(valid, z, np.float32(_NO_RETURN_DEPTH))
         jump = maximum_filter(filled, size=3, mode="nearest") - minimum_filter(filled, size=3, mode="nearest")
         band = jump > noise.edge_jump_threshold
         if noise.edge_band_px > 1:
@@ -965,7 +952,13 @@ def _apply_noise(
     else:
         unit = axial_white
     finite = np.isfinite(z)
-    z = np.where(finite, z + noise.axial_sigma(np.where(finite, z, 0.0)) * unit, z)
+    z_finite = np.where(finite, z, np.float32(0.0))
+    sigma = (
+        np.float32(noise.axial_sigma_constant)
+        + np.float32(noise.axial_sigma_linear) * z_finite
+        + np.float32(noise.axial_sigma_quadratic) * z_finite * z_finite
+    )
+    z = np.where(finite, z + sigma * unit, z)
 
     # 4. holes: stereo occlusion, grazing angles, range, dropout
     if noise.stereo_baseline > 0:

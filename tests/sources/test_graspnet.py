@@ -44,11 +44,11 @@ def test_annotation_xml_round_trip(tmp_path, rng):
 
 def test_tree_reads_back(tiny_tree):
     ds = GraspNetDataset(tiny_tree)
-    assert ds.scene_ids() == [0]
+    assert ds.scene_ids() == [0, 1]
     ids = ds.object_ids(0)
     assert len(ids) == 3
     for camera in ("realsense", "kinect"):
-        assert ds.view_ids(0, camera) == [0, 1]
+        assert ds.view_ids(0, camera) == [0, 1, 2, 3]
         k = ds.intrinsics(0, camera)
         assert (k.fx, k.cx) == (k.PRESETS[camera][0], k.PRESETS[camera][2])
         poses = ds.camera_poses(0, camera)

@@ -1,0 +1,464 @@
+"""MCAP shard files: :class:`ShardWriter` (atomic) and :class:`ShardReader` (random access, untrusted input).
+
+The layout is specified in ``docs/shards.md``; the ``mcap`` library is imported only when a shard
+is opened, so ``import graspnet_planar`` stays light.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import logging
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+from graspnet_planar.errors import ConfigError, GraspnetPlanarError, SourceDataError
+from graspnet_planar.shards.view import (
+    ARRAY_ENCODING,
+    ARRAY_TOPICS,
+    CAMERA_INFO_ENCODING,
+    CAMERA_INFO_SCHEMA,
+    CAMERA_INFO_TOPIC,
+    PNG_ENCODING,
+    PNG_TOPICS,
+    SCHEMA_VERSION,
+    VIEW_TOPICS,
+    ShardView,
+    channel_metadata,
+    check_camera,
+    check_scene,
+    decode_view,
+    encode_view,
+)
+
+__all__ = ["RECORD_SIZE_LIMIT", "ShardReader", "ShardSummary", "ShardWriter", "sha256_file"]
+
+log = logging.getLogger(__name__)
+
+#: Largest MCAP record a reader loads (corrupt length fields fail cleanly instead of allocating).
+RECORD_SIZE_LIMIT = 256 * 2**20
+#: Largest view the writer accepts (sum of its message bytes); keeps every chunk under the limit.
+MAX_VIEW_BYTES = 96 * 2**20
+#: Safety cap on a chunk; the writer closes one chunk per view, so this only splits huge views.
+CHUNK_SIZE = 32 * 2**20
+#: Names of the two file-level metadata records.
+SHARD_METADATA = "graspnet_planar.shard"
+CONTENTS_METADATA = "graspnet_planar.contents"
+FORMAT_NAME = "graspnet-planar-shard"
+_RESERVED_KEYS = ("format", "schema_version", "scene", "camera", "package_version")
+
+
+def sha256_file(path: str | os.PathLike[str]) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    try:
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    except OSError as exc:
+        raise SourceDataError(f"{os.fspath(path)}: cannot read ({exc})") from exc
+    return h.hexdigest()
+
+
+def fsync_dir(path: Path) -> None:
+    """Make a rename in ``path`` durable (no-op where directories cannot be opened, i.e. Windows)."""
+    if os.name == "nt":
+        return
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+@dataclass(frozen=True)
+class ShardSummary:
+    """What :meth:`ShardWriter.close` wrote: the inputs of a manifest entry.
+
+    Attributes
+    ----------
+    path : Path
+        The finished shard file.
+    scene, camera
+        Its scene and camera.
+    views, grasps : int
+        Number of views and of grasps over all views.
+    sha256 : str
+        Hex SHA-256 of the file.
+    bytes : int
+        File size.
+    view_ids : tuple of int
+        The views, ascending.
+    """
+
+    path: Path
+    scene: int
+    camera: str
+    views: int
+    grasps: int
+    sha256: str
+    bytes: int
+    view_ids: tuple[int, ...] = ()
+
+
+class _HashingStream:
+    """Write-through wrapper that hashes and counts what the MCAP writer emits (it never seeks)."""
+
+    def __init__(self, f: IO[bytes]) -> None:
+        self._f = f
+        self.sha = hashlib.sha256()
+
+    def write(self, data: bytes) -> int:
+        self.sha.update(data)
+        return self._f.write(data)
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def flush(self) -> None:
+        self._f.flush()
+
+
+class ShardWriter:
+    """Write one scene and camera's views into an MCAP shard, atomically.
+
+    Bytes go to ``<path>.tmp``; a clean :meth:`close` (or leaving the ``with`` block normally)
+    finishes the MCAP summary, fsyncs and renames it to ``path``. An exception inside the ``with``
+    block deletes the temporary file, so a complete-looking half shard never exists; a killed
+    process leaves only the ``.tmp`` (which :func:`verify_shards` reports).
+
+    Parameters
+    ----------
+    path : path-like
+        Final shard path; conventionally ``out_dir / shard_name(scene, camera)``.
+    scene : int
+        Scene id of every view.
+    camera : str
+        Camera name of every view.
+    metadata : dict of str to str
+        Extra file-level metadata; must hold ``config_hash``. Keys ``format``, ``schema_version``,
+        ``scene``, ``camera`` and ``package_version`` are written by the writer itself.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, scene: int, camera: str, metadata: dict[str, str]) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        from graspnet_planar import __version__
+
+        self.path = Path(path)
+        self.scene = check_scene(scene)
+        self.camera = check_camera(camera)
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in metadata.items()):
+            raise ConfigError(f"{self.path}: shard metadata must map str to str, got {metadata!r}")
+        if "config_hash" not in metadata:
+            raise ConfigError(f"{self.path}: shard metadata must hold 'config_hash'")
+        clash = sorted(set(metadata) & set(_RESERVED_KEYS))
+        if clash:
+            raise ConfigError(f"{self.path}: shard metadata keys {clash} are reserved for the writer")
+        self.tmp_path = self.path.with_name(self.path.name + ".tmp")
+        self.summary: ShardSummary | None = None
+        self._view_ids: list[int] = []
+        self._grasps = 0
+        self._file: IO[bytes] | None = open(self.tmp_path, "wb")
+        try:
+            self._stream = _HashingStream(self._file)
+            self._writer = Writer(self._stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)  # type: ignore[arg-type]
+            self._writer.start(profile="", library=f"graspnet-planar/{__version__}")
+            self._writer.add_metadata(
+                SHARD_METADATA,
+                {
+                    "format": FORMAT_NAME,
+                    "schema_version": str(SCHEMA_VERSION),
+                    "scene": str(self.scene),
+                    "camera": self.camera,
+                    "package_version": __version__,
+                    **metadata,
+                },
+            )
+            schema = self._writer.register_schema(
+                "graspnet_planar.CameraIntrinsics", "jsonschema", json.dumps(CAMERA_INFO_SCHEMA).encode()
+            )
+            self._channels: dict[str, int] = {}
+            for topic in VIEW_TOPICS:
+                encoding = (
+                    PNG_ENCODING
+                    if topic in PNG_TOPICS
+                    else ARRAY_ENCODING
+                    if topic in ARRAY_TOPICS
+                    else CAMERA_INFO_ENCODING
+                )
+                schema_id = schema if topic == CAMERA_INFO_TOPIC else 0
+                self._channels[topic] = self._writer.register_channel(
+                    topic, encoding, schema_id, channel_metadata(topic)
+                )
+        except BaseException:
+            self.abort()
+            raise
+
+    def __enter__(self) -> ShardWriter:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    def write_view(self, view: ShardView) -> None:
+        """Append one view (its own MCAP chunk). Views must come in ascending view-id order."""
+        if self._file is None:
+            raise GraspnetPlanarError(f"{self.path}: the shard writer is closed")
+        if (view.scene, view.camera) != (self.scene, self.camera):
+            raise GraspnetPlanarError(
+                f"{self.path}: view {view.view} is of scene {view.scene} {view.camera}, "
+                f"the shard holds scene {self.scene} {self.camera}"
+            )
+        if self._view_ids and view.view <= self._view_ids[-1]:
+            raise GraspnetPlanarError(
+                f"{self.path}: views must be written in ascending order; "
+                f"got view {view.view} after {self._view_ids[-1]}"
+            )
+        messages = encode_view(view)
+        size = sum(len(m) for m in messages.values())
+        if size > MAX_VIEW_BYTES:
+            raise GraspnetPlanarError(f"{self.path}: view {view.view} is {size} bytes, over the {MAX_VIEW_BYTES} limit")
+        try:
+            for topic in VIEW_TOPICS:
+                self._writer.add_message(
+                    self._channels[topic],
+                    log_time=view.view,
+                    publish_time=view.view,
+                    sequence=view.view,
+                    data=messages[topic],
+                )
+            self._writer.flush()  # closes the chunk: one view = one chunk = one decompression to read it
+        except BaseException:
+            self.abort()
+            raise
+        self._view_ids.append(view.view)
+        self._grasps += len(view.grasps)
+
+    def close(self) -> ShardSummary:
+        """Finish the file, fsync it, rename it to :attr:`path` and return its :class:`ShardSummary`."""
+        if self.summary is not None:
+            return self.summary
+        if self._file is None:
+            raise GraspnetPlanarError(f"{self.path}: the shard write was aborted")
+        try:
+            self._writer.add_metadata(
+                CONTENTS_METADATA,
+                {
+                    "views": str(len(self._view_ids)),
+                    "grasps": str(self._grasps),
+                    "view_ids": json.dumps(self._view_ids),
+                },
+            )
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            size = self._file.tell()
+            self._file.close()
+            self._file = None
+            os.replace(self.tmp_path, self.path)
+            fsync_dir(self.path.parent)
+        except BaseException:
+            self.abort()
+            raise
+        self.summary = ShardSummary(
+            self.path,
+            self.scene,
+            self.camera,
+            len(self._view_ids),
+            self._grasps,
+            self._stream.sha.hexdigest(),
+            size,
+            tuple(self._view_ids),
+        )
+        log.debug("wrote %s: %d views, %d grasps, %d bytes", self.path, len(self._view_ids), self._grasps, size)
+        return self.summary
+
+    def abort(self) -> None:
+        """Discard the shard: close and delete the temporary file (the final path is untouched)."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(self.tmp_path)
+
+
+class _BoundedFile:
+    """Read-only file view whose ``read(n)`` never asks for more than what is left (a corrupt
+    length field then yields a short read, never a giant allocation)."""
+
+    def __init__(self, f: IO[bytes], size: int) -> None:
+        self._f = f
+        self._size = size
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        return self._f.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def read(self, n: int | None = -1) -> bytes:
+        left = max(0, self._size - self._f.tell())
+        return self._f.read(left if n is None or n < 0 else min(n, left))
+
+
+@contextlib.contextmanager
+def _corrupt(path: Path, view: int | None = None) -> Iterator[None]:
+    """Turn any failure of decoding an untrusted file into a SourceDataError naming the file (and view)."""
+    try:
+        yield
+    except SourceDataError as exc:
+        raise SourceDataError(f"{path}: {exc}") from exc
+    except Exception as exc:  # the mcap library, zstd, lz4, struct, MemoryError... on a corrupt file
+        where = f"{path}: view {view}" if view is not None else str(path)
+        raise SourceDataError(f"{where}: corrupt or truncated shard ({type(exc).__name__}: {exc})") from exc
+
+
+class ShardReader:
+    """Read an MCAP shard: metadata, view ids, one view by id, or all views in order.
+
+    Treats the file as untrusted: records over :data:`RECORD_SIZE_LIMIT` are refused, chunk CRCs
+    are checked, and any decoding failure raises :class:`SourceDataError` naming the file (and
+    the view).
+
+    Parameters
+    ----------
+    path : path-like
+        A shard written by :class:`ShardWriter` (or by anyone following ``docs/shards.md``).
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        try:
+            self._file: IO[bytes] = open(self.path, "rb")
+        except FileNotFoundError:
+            raise SourceDataError(f"{self.path}: shard file is missing") from None
+        except OSError as exc:
+            raise SourceDataError(f"{self.path}: cannot open shard ({exc})") from exc
+        try:
+            with _corrupt(self.path):
+                self._open()
+        except BaseException:
+            self._file.close()
+            raise
+
+    def _open(self) -> None:
+        from mcap.reader import SeekingReader
+
+        size = os.fstat(self._file.fileno()).st_size
+        bounded: Any = _BoundedFile(self._file, size)  # duck-types the IO[bytes] calls SeekingReader makes
+        self._reader = SeekingReader(bounded, validate_crcs=True, record_size_limit=RECORD_SIZE_LIMIT)
+        summary = self._reader.get_summary()
+        if summary is None:
+            raise SourceDataError("the MCAP file has no summary section (was its write finished?)")
+        for ci in summary.chunk_indexes:
+            if ci.chunk_start_offset + ci.chunk_length > size or ci.uncompressed_size > RECORD_SIZE_LIMIT:
+                raise SourceDataError(f"chunk index at offset {ci.chunk_start_offset} points outside the file")
+        records = {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+        shard = records.get(SHARD_METADATA)
+        if shard is None or shard.get("format") != FORMAT_NAME:
+            raise SourceDataError(f"not a GraspNet-Planar shard (no {SHARD_METADATA!r} metadata record)")
+        if shard.get("schema_version") != str(SCHEMA_VERSION):
+            raise SourceDataError(
+                f"unknown shard schema version {shard.get('schema_version')!r} (this reader knows {SCHEMA_VERSION})"
+            )
+        contents = records.get(CONTENTS_METADATA)
+        if contents is None:
+            raise SourceDataError(f"no {CONTENTS_METADATA!r} metadata record")
+        self.scene = int(shard["scene"])
+        self.camera = shard["camera"]
+        view_ids = json.loads(contents["view_ids"])
+        if not (isinstance(view_ids, list) and all(type(v) is int for v in view_ids)) or view_ids != sorted(
+            set(view_ids)
+        ):
+            raise SourceDataError(f"metadata view_ids is not an ascending list of ints: {contents['view_ids'][:80]!r}")
+        self._view_ids: list[int] = view_ids
+        self._metadata = {**shard, **contents}
+        self._topics: dict[int, str] = {}
+        for channel in summary.channels.values():
+            if channel.topic in VIEW_TOPICS:
+                self._topics[channel.id] = channel.topic
+                if channel.topic in ARRAY_TOPICS:
+                    want = channel_metadata(channel.topic)
+                    got = {k: channel.metadata.get(k) for k in ("dtype", "shape")}
+                    if got != {k: want[k] for k in ("dtype", "shape")}:
+                        raise SourceDataError(f"channel {channel.topic} has layout {got}, expected {want}")
+        missing = set(VIEW_TOPICS) - set(self._topics.values())
+        if missing and self._view_ids:
+            raise SourceDataError(f"the shard lacks the channel(s) {sorted(missing)}")
+
+    # ------------------------------------------------------------------ context manager
+    def __enter__(self) -> ShardReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the file."""
+        self._file.close()
+
+    # ------------------------------------------------------------------ access
+    @property
+    def metadata(self) -> dict[str, str]:
+        """File-level metadata: ``format, schema_version, scene, camera, package_version, config_hash``,
+        the writer's extra keys, and ``views, grasps, view_ids`` (strings, as MCAP stores them)."""
+        return dict(self._metadata)
+
+    def view_ids(self) -> list[int]:
+        """The shard's view ids, ascending."""
+        return list(self._view_ids)
+
+    def __len__(self) -> int:
+        return len(self._view_ids)
+
+    def read_view(self, view_id: int) -> ShardView:
+        """One view; only the chunk(s) holding it are read and decompressed."""
+        if view_id not in self._view_ids:
+            raise SourceDataError(f"{self.path}: view {view_id}: no such view (the shard has {len(self._view_ids)} views)")
+        with _corrupt(self.path, view_id):
+            messages = self._reader.iter_messages(starting_at=view_id, ending_before=view_id + 1)
+            return self._decode(view_id, ((self._topics.get(c.id), m) for _, c, m in messages))
+
+    def __iter__(self) -> Iterator[ShardView]:
+        """All views in ascending view-id order, reading the file once."""
+        with _corrupt(self.path):
+            group: list[tuple[str | None, Any]] = []
+            seen: list[int] = []
+            for _, channel, message in self._reader.iter_messages(log_time_order=True):
+                if group and message.log_time != group[0][1].log_time:
+                    seen.append(group[0][1].log_time)
+                    yield self._decode(seen[-1], group)
+                    group = []
+                group.append((self._topics.get(channel.id), message))
+            if group:
+                seen.append(group[0][1].log_time)
+                yield self._decode(seen[-1], group)
+            if seen != self._view_ids:
+                raise SourceDataError(
+                    f"the messages hold views {seen[:20]}..., the metadata lists {self._view_ids[:20]}..."
+                )
+
+    def _decode(self, view_id: int, messages: Any) -> ShardView:
+        data: dict[str, bytes] = {}
+        for topic, message in messages:
+            if topic is None:
+                continue  # a channel this schema version does not know: ignored
+            if topic in data:
+                raise SourceDataError(f"view {view_id} has two {topic} messages")
+            data[topic] = message.data
+        return decode_view(self.scene, self.camera, view_id, data)
