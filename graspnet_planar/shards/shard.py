@@ -400,6 +400,12 @@ class ShardReader:
         missing = set(VIEW_TOPICS) - set(self._topics.values())
         if missing and self._view_ids:
             raise SourceDataError(f"the shard lacks the channel(s) {sorted(missing)}")
+        stats = summary.statistics
+        if stats is not None:  # every view has one message per channel, and there are no other views
+            for channel_id, topic in self._topics.items():
+                count = stats.channel_message_counts.get(channel_id, 0)
+                if count != len(self._view_ids):
+                    raise SourceDataError(f"{count} {topic} messages for {len(self._view_ids)} views")
 
     # ------------------------------------------------------------------ context manager
     def __enter__(self) -> ShardReader:
@@ -429,29 +435,17 @@ class ShardReader:
     def read_view(self, view_id: int) -> ShardView:
         """One view; only the chunk(s) holding it are read and decompressed."""
         if view_id not in self._view_ids:
-            raise SourceDataError(f"{self.path}: view {view_id}: no such view (the shard has {len(self._view_ids)} views)")
+            raise SourceDataError(
+                f"{self.path}: view {view_id}: no such view (the shard has {len(self._view_ids)} views)"
+            )
         with _corrupt(self.path, view_id):
             messages = self._reader.iter_messages(starting_at=view_id, ending_before=view_id + 1)
             return self._decode(view_id, ((self._topics.get(c.id), m) for _, c, m in messages))
 
     def __iter__(self) -> Iterator[ShardView]:
-        """All views in ascending view-id order, reading the file once."""
-        with _corrupt(self.path):
-            group: list[tuple[str | None, Any]] = []
-            seen: list[int] = []
-            for _, channel, message in self._reader.iter_messages(log_time_order=True):
-                if group and message.log_time != group[0][1].log_time:
-                    seen.append(group[0][1].log_time)
-                    yield self._decode(seen[-1], group)
-                    group = []
-                group.append((self._topics.get(channel.id), message))
-            if group:
-                seen.append(group[0][1].log_time)
-                yield self._decode(seen[-1], group)
-            if seen != self._view_ids:
-                raise SourceDataError(
-                    f"the messages hold views {seen[:20]}..., the metadata lists {self._view_ids[:20]}..."
-                )
+        """All views in ascending view-id order (each chunk is read once)."""
+        for view_id in self._view_ids:
+            yield self.read_view(view_id)
 
     def _decode(self, view_id: int, messages: Any) -> ShardView:
         data: dict[str, bytes] = {}
