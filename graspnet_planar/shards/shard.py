@@ -393,9 +393,9 @@ class ShardReader:
             if channel.topic in VIEW_TOPICS:
                 self._topics[channel.id] = channel.topic
                 if channel.topic in ARRAY_TOPICS:
-                    want = channel_metadata(channel.topic)
+                    want = {k: channel_metadata(channel.topic)[k] for k in ("dtype", "shape")}
                     got = {k: channel.metadata.get(k) for k in ("dtype", "shape")}
-                    if got != {k: want[k] for k in ("dtype", "shape")}:
+                    if got != want:
                         raise SourceDataError(f"channel {channel.topic} has layout {got}, expected {want}")
         missing = set(VIEW_TOPICS) - set(self._topics.values())
         if missing and self._view_ids:
@@ -434,6 +434,8 @@ class ShardReader:
 
     def read_view(self, view_id: int) -> ShardView:
         """One view; only the chunk(s) holding it are read and decompressed."""
+        if self._file.closed:
+            raise GraspnetPlanarError(f"{self.path}: the shard reader is closed")
         if view_id not in self._view_ids:
             raise SourceDataError(
                 f"{self.path}: view {view_id}: no such view (the shard has {len(self._view_ids)} views)"
