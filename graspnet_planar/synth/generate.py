@@ -150,8 +150,8 @@ def _scene_job(out: str, scene: int, objects: list[SynthObject], config: SynthCo
     if set(config.cameras) == set(CAMERAS):
         writer.rs_wrt_kn(scene, np.repeat(_RS_WRT_KN[None], config.views, axis=0))
     dataset = GraspNetDataset(Path(out))
-    labels = [dataset.grasp_labels(i) for i in ids]
-    writer.collision_labels(scene, scene_collision_labels(labels, chosen, layout.poses))
+    masks = scene_collision_labels(lambda k: dataset.grasp_labels(ids[k]), chosen, layout.poses)
+    writer.collision_labels(scene, masks)
     return scene, config.views * len(config.cameras)
 
 

@@ -175,7 +175,7 @@ def object_grasp_labels(
 
 
 def scene_collision_labels(
-    labels: Sequence[GraspLabels],
+    labels: Callable[[int], GraspLabels],
     objects: Sequence[SynthObject],
     poses: npt.NDArray[np.float64],
     gripper: GripperSpec | None = None,
@@ -184,8 +184,9 @@ def scene_collision_labels(
 
     Parameters
     ----------
-    labels : sequence of GraspLabels
-        The objects' dense labels, in scene order.
+    labels : callable
+        ``labels(k)`` gives the dense labels of the scene's k-th object; they are loaded one
+        object at a time, so only one object's grid (up to ~0.5 GB at full density) is in memory.
     objects : sequence of SynthObject
         Their meshes.
     poses : (k, 4, 4) float
@@ -202,7 +203,8 @@ def scene_collision_labels(
     checker = MeshCollisionChecker(scene, grip)
     masks = []
     views = fibonacci_views(GRASP_GRID_SHAPE[0])
-    for lab, pose in zip(labels, poses, strict=True):
+    for k, pose in enumerate(poses):
+        lab = labels(k)
         mask = lab.collision.copy()
         flat = np.flatnonzero((lab.scores > 0) & ~lab.collision)
         if flat.size:
@@ -215,4 +217,5 @@ def scene_collision_labels(
             ).transformed(pose)  # fmt: skip
             mask.reshape(-1)[flat] = checker.check(g).collision
         masks.append(mask)
+        del lab
     return masks
