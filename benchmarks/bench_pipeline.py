@@ -31,7 +31,15 @@ from graspnet_planar.config import load_config
 from graspnet_planar.conversions import planar_from_grasps6d
 from graspnet_planar.geometry.rotations import rigid_inverse
 from graspnet_planar.grasps import Grasps6D
-from graspnet_planar.pipeline import SceneGeometry, build_view_labels, reorient, rescore, select_grasps, select_views, source_grasps
+from graspnet_planar.pipeline import (
+    SceneGeometry,
+    build_view_labels,
+    reorient,
+    rescore,
+    select_grasps,
+    select_views,
+    source_grasps,
+)
 from graspnet_planar.sources.graspnet import GraspNetDataset
 
 
@@ -87,7 +95,9 @@ def main() -> None:
         axis = cam_to_table[view][:3, 2]
         chosen = select_grasps(pool, axis, config.grasps.max_approach_deg)
         counts.append((len(chosen), len(planar)))
-        sample = chosen[np.linspace(0, len(chosen) - 1, min(args.naive, len(chosen))).astype(int)] if len(chosen) else chosen
+        sample = (
+            chosen[np.linspace(0, len(chosen) - 1, min(args.naive, len(chosen))).astype(int)] if len(chosen) else chosen
+        )
         t0 = time.perf_counter()
         for k in range(len(sample)):  # the same stages, one grasp at a time
             one = rescore(reorient(sample[k], axis), geometry, config.rescore)
@@ -104,9 +114,12 @@ def main() -> None:
     print(f"machine: {machine()}")
     print(f"date: {datetime.datetime.now().astimezone().isoformat(timespec='seconds')}")
     print(f"command: {' '.join(sys.argv)}")
-    print(f"scene {scene} ({camera}): {len(ann.object_ids)} objects, {slots:,} label slots, {len(pool):,} valid in the source")
-    print(f"views with tilt < {config.views.max_tilt_deg:g}°: {n}; candidates per view (median) "
-          f"{int(statistics.median(c for c, _ in counts)):,}; labels per view (median) {int(statistics.median(k for _, k in counts)):,}")  # fmt: skip
+    print(f"scene {scene} ({camera}): {len(ann.object_ids)} objects, {slots:,} label slots, {len(pool):,} valid")
+    cands = int(statistics.median(c for c, _ in counts))
+    kept = int(statistics.median(k for _, k in counts))
+    print(
+        f"views with tilt < {config.views.max_tilt_deg:g}°: {n}; median candidates per view {cands:,}, labels {kept:,}"
+    )
     print()
     print("| step | seconds |")
     print("|---|---|")

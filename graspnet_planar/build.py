@@ -48,7 +48,9 @@ class BuildResult:
     manifest: Path | None = None
 
 
-def plan_shards(root: str | os.PathLike[str], camera: str, scenes: Sequence[int], config: PipelineConfig) -> list[ShardPlan]:
+def plan_shards(
+    root: str | os.PathLike[str], camera: str, scenes: Sequence[int], config: PipelineConfig
+) -> list[ShardPlan]:
     """The shards of a build, with each scene's selected views (reads only the camera poses)."""
     ds = GraspNetDataset(Path(root))
     plans = []
@@ -103,12 +105,17 @@ def build_shard(root: str, out: str, plan: ShardPlan, config: PipelineConfig):  
             view_ann = ds.annotation(scene, camera, view)
             writer.write_view(
                 ShardView(
-                    scene=scene, camera=camera, view=view,
+                    scene=scene,
+                    camera=camera,
+                    view=view,
                     rgb_png=ds.image_bytes(scene, camera, view, "rgb"),
                     depth_png=ds.image_bytes(scene, camera, view, "depth"),
-                    intrinsics=intrinsics, camera_pose=cam_to_table[view],
-                    object_ids=view_ann.object_ids, object_poses=view_ann.poses, grasps=planar,
-                )  # fmt: skip
+                    intrinsics=intrinsics,
+                    camera_pose=cam_to_table[view],
+                    object_ids=view_ann.object_ids,
+                    object_poses=view_ann.poses,
+                    grasps=planar,
+                )
             )
         return writer.close()
     except BaseException:

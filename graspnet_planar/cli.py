@@ -206,8 +206,12 @@ def verify(shards: str) -> None:
 @click.argument("shards", type=click.Path(exists=True, file_okay=False))
 @click.option("--scene", type=int, required=True)
 @click.option("--view", type=int, required=True)
-@click.option("--camera", type=click.Choice(["realsense", "kinect"]), default=None,
-              help="Which camera's shard (needed when the folder holds both).")
+@click.option(
+    "--camera",
+    type=click.Choice(["realsense", "kinect"]),
+    default=None,
+    help="Which camera's shard (needed when the folder holds both).",
+)
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="PNG to write.")
 @click.option("--max-grasps", default=200, show_default=True, help="Draw the best N grasps (0 = all).")
 def show(shards: str, scene: int, view: int, camera: str | None, out_path: str, max_grasps: int) -> None:
@@ -232,7 +236,8 @@ def show(shards: str, scene: int, view: int, camera: str | None, out_path: str, 
         v = reader.read_view(view)
     image = draw_planar_grasps(v.rgb(), v.grasps, max_grasps=max_grasps or None)
     Image.fromarray(image).save(out_path)
-    click.echo(f"wrote {out_path}: scene {scene} view {view}, {len(v.grasps)} grasps ({min(len(v.grasps), max_grasps or len(v.grasps))} drawn)")
+    drawn = min(len(v.grasps), max_grasps or len(v.grasps))
+    click.echo(f"wrote {out_path}: scene {scene} view {view}, {len(v.grasps)} grasps ({drawn} drawn)")
 
 
 if __name__ == "__main__":

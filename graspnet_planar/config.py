@@ -140,7 +140,9 @@ def _apply(cfg: PipelineConfig, key: str, value: Any, source: str) -> PipelineCo
     return dataclasses.replace(cfg, **{section: dataclasses.replace(sub, **{name: new_value})})
 
 
-def load_config(path: str | os.PathLike[str] | None = None, overrides: list[str] | tuple[str, ...] = ()) -> PipelineConfig:
+def load_config(
+    path: str | os.PathLike[str] | None = None, overrides: list[str] | tuple[str, ...] = ()
+) -> PipelineConfig:
     """Defaults, then a TOML file, then ``key=value`` overrides (values in TOML syntax).
 
     Raises

@@ -61,15 +61,15 @@ def _candidate_grasps(models: list[ObjectModel], poses: np.ndarray, n: int, rng:
 
 def run_demo(out: str | Path = "demo-output", n_grasps: int = 2000, seed: int = 0) -> Iterator[str]:
     """Run the demo; yields the lines to print."""
+    import dataclasses
+    import json
+    import shutil
+
     from graspnet_planar.scoring.collision import MeshCollisionChecker
     from graspnet_planar.scoring.force_closure import ForceClosure, MeshContactFinder
     from graspnet_planar.scoring.scene import CollisionScene, PosedMesh, Table
     from graspnet_planar.scoring.sdf import SdfContactFinder
     from graspnet_planar.synth.generate import generate_dataset
-
-    import dataclasses
-    import json
-    import shutil
 
     root = Path(out) / "graspnet"
     yield f"GraspNet-Planar demo — dataset: {root}"
@@ -181,7 +181,8 @@ def run_pipeline_demo(out: str | Path = "demo-output") -> Iterator[str]:
     views = sum(len(p.views) for p in plans)
     yield ""
     yield (
-        f"  build: {len(result.built)} shards built, {len(result.skipped)} already complete, {len(result.failed)} failed "
+        f"  build: {len(result.built)} shards built, {len(result.skipped)} already complete, "
+        f"{len(result.failed)} failed "
         f"({views} views with camera tilt < {config.views.max_tilt_deg:g}°, config {config_hash(config)}) "
         f"in {time.perf_counter() - t0:.1f} s -> {shard_dir}"
     )

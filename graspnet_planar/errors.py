@@ -46,3 +46,7 @@ class SubmissionError(GraspnetPlanarError):
 
 class GeometryError(GraspnetPlanarError, ValueError):
     """A mesh, a pose or another piece of scene geometry is malformed."""
+
+
+class OutputError(GraspnetPlanarError, OSError):
+    """An output file cannot be written (a full disk, missing permissions); names the file."""

@@ -155,7 +155,9 @@ class SceneGeometry:
             Table(np.eye(4)),
         )
         self.collision = MeshCollisionChecker(scene, self.gripper, approach_sweep=self.approach_sweep)
-        self.finders = {int(i): MeshContactFinder(v, f, threads=1) for i, (v, f) in zip(self.object_ids, self.meshes, strict=True)}
+        self.finders = {
+            int(i): MeshContactFinder(v, f, threads=1) for i, (v, f) in zip(self.object_ids, self.meshes, strict=True)
+        }
         self.pose_of = {int(i): p for i, p in zip(self.object_ids, self.poses, strict=True)}
 
 
@@ -183,7 +185,9 @@ def rescore(grasps: Grasps6D, geometry: SceneGeometry, config: RescoreConfig) ->
 
 
 # --------------------------------------------------------------------------- stage 6
-def _planar_nms(planar: PlanarGrasps, camera: CameraIntrinsics, distance: float, angle_deg: float) -> npt.NDArray[np.int64]:
+def _planar_nms(
+    planar: PlanarGrasps, camera: CameraIntrinsics, distance: float, angle_deg: float
+) -> npt.NDArray[np.int64]:
     order = np.argsort(-planar.score, kind="stable")
     points = camera.back_project(planar.center, planar.d)[order]
     theta = planar.theta[order]

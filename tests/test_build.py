@@ -99,7 +99,7 @@ def test_failed_scene_leaves_finished_shards_valid(tiny_tree, tmp_path):
 
 
 def test_dask_local_cluster_builds_the_same_shards(tiny_tree, built, tmp_path):
-    out, plans, result = built
+    _, plans, result = built
     with make_executor("dask", jobs=2) as pool:
         dask_result = run_build(tiny_tree, tmp_path, plans, load_config(), pool)
     assert not dask_result.failed
@@ -135,3 +135,38 @@ def test_cli_build_inspect_verify_show(tiny_tree, tmp_path):
     (out / shard_name(0, "kinect")).write_bytes(b"garbage")
     res = runner.invoke(main, ["verify", str(out)])
     assert res.exit_code == 1 and "scene_0000_kinect.mcap" in res.output
+
+
+def test_full_disk_names_the_file_and_leaves_no_shard(tiny_tree, tmp_path, monkeypatch):
+    import errno
+
+    from graspnet_planar import OutputError
+    from graspnet_planar.build import build_shard
+    from graspnet_planar.shards import shard as shard_module
+
+    real_write = shard_module._HashingStream.write
+    written = {"n": 0}
+
+    def filling_write(self, data):  # type: ignore[no-untyped-def]
+        written["n"] += len(data)
+        if written["n"] > 200_000:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_write(self, data)
+
+    monkeypatch.setattr(shard_module._HashingStream, "write", filling_write)
+    plan = plan_shards(tiny_tree, "realsense", [0], load_config())[0]
+    with pytest.raises(OutputError, match=r"scene_0000_realsense.mcap.tmp: cannot write view \d+ \(No space left"):
+        build_shard(str(tiny_tree), str(tmp_path), plan, load_config())
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_missing_source_file_names_it(tiny_tree, tmp_path):
+    tree = tmp_path / "tree"
+    shutil.copytree(tiny_tree, tree)
+    plan = plan_shards(tree, "realsense", [0], load_config())[0]
+    (tree / "scenes" / "scene_0000" / "realsense" / "rgb" / f"{plan.views[-1]:04d}.png").unlink()
+    with ProcessPoolExecutor(1) as pool:
+        result = run_build(tree, tmp_path / "out", [plan], load_config(), pool)
+    assert len(result.failed) == 1
+    assert f"rgb/{plan.views[-1]:04d}.png: rgb image is missing" in result.failed[0][1]
+    assert not list((tmp_path / "out").glob("*.mcap*"))

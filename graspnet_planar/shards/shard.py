@@ -18,7 +18,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
-from graspnet_planar.errors import ConfigError, GraspnetPlanarError, SourceDataError
+from graspnet_planar.errors import ConfigError, GraspnetPlanarError, OutputError, SourceDataError
 from graspnet_planar.shards.view import (
     ARRAY_ENCODING,
     ARRAY_TOPICS,
@@ -240,6 +240,11 @@ class ShardWriter:
                     data=messages[topic],
                 )
             self._writer.flush()  # closes the chunk: one view = one chunk = one decompression to read it
+        except OSError as exc:
+            self.abort()
+            raise OutputError(
+                f"{self.tmp_path}: cannot write view {view.view} ({exc.strerror or exc}); shard discarded"
+            ) from exc
         except BaseException:
             self.abort()
             raise
@@ -269,6 +274,11 @@ class ShardWriter:
             self._file = None
             os.replace(self.tmp_path, self.path)
             fsync_dir(self.path.parent)
+        except OSError as exc:
+            self.abort()
+            raise OutputError(
+                f"{self.tmp_path}: cannot finish the shard ({exc.strerror or exc}); shard discarded"
+            ) from exc
         except BaseException:
             self.abort()
             raise

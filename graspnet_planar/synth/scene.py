@@ -28,6 +28,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+
 @dataclass(frozen=True, eq=False)
 class SceneLayout:
     """Objects placed on the table.

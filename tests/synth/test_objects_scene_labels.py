@@ -7,13 +7,12 @@ import pytest
 import trimesh
 
 from graspnet_planar import Grasps6D, SourceDataError
-from graspnet_planar.geometry.views import fibonacci_views, viewpoint_rotations
+from graspnet_planar.geometry.views import camera_tilt_deg, fibonacci_views, viewpoint_rotations
 from graspnet_planar.scoring.collision import MeshCollisionChecker
 from graspnet_planar.scoring.force_closure import ForceClosure, MeshContactFinder
 from graspnet_planar.scoring.scene import CollisionScene, PosedMesh
 from graspnet_planar.synth.labels import LabelConfig, object_grasp_labels
 from graspnet_planar.synth.objects import FAMILIES, load_mesh_folder, procedural_objects
-from graspnet_planar.geometry.views import camera_tilt_deg
 from graspnet_planar.synth.scene import camera_trajectory, compose_scene, meshes_overlap
 
 
