@@ -205,8 +205,9 @@ def table_ii(reports: Sequence[Mapping[str, Any]]) -> str:
     width = 13 if len(cameras) > 1 else 7
     title = "/".join(c.capitalize() if c != "realsense" else "RealSense" for c in cameras)
     lines = [f"protocol {reports[0]['protocol']['name']} — {title}" if reports else ""]
-    head1 = f"{'Method':<20}" + "".join(f"| {_SPLIT_TITLES.get(s, 'All'):^{3 * (width + 1) - 1}}" for s in splits)
-    head2 = f"{'':<20}" + "".join("| " + " ".join(f"{m:>{width}}" for m in _METRICS) for _ in splits)
+    nw = max([20, *(len(n) + 1 for n in by_method)])
+    head1 = f"{'Method':<{nw}}" + "".join(f"| {_SPLIT_TITLES.get(s, 'All'):^{3 * (width + 1) - 1}}" for s in splits)
+    head2 = f"{'':<{nw}}" + "".join("| " + " ".join(f"{m:>{width}}" for m in _METRICS) for _ in splits)
     lines += [head1, head2, "-" * len(head2)]
     for name, per_cam in by_method.items():
         cells = []
@@ -216,7 +217,7 @@ def table_ii(reports: Sequence[Mapping[str, Any]]) -> str:
                 parts = [_cell(per_cam[c], s, m) if c in per_cam else None for c in cameras]
                 vals.append("/".join("-" if v is None else f"{v:.2f}" for v in parts))
             cells.append("| " + " ".join(f"{v:>{width}}" for v in vals))
-        lines.append(f"{name[:20]:<20}" + "".join(cells))
+        lines.append(f"{name:<{nw}}" + "".join(cells))
     return "\n".join(lines)
 
 

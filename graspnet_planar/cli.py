@@ -10,8 +10,29 @@ import click
 from graspnet_planar import GraspnetPlanarError, __version__
 
 
+#: Entry-point group through which other packages (``benchmark``, ``model_zoo``) add command
+#: groups, so this package never imports them (the dependency runs the other way).
+PLUGIN_GROUP = "graspnet_planar.commands"
+
+
+def _plugins() -> dict[str, object]:
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=PLUGIN_GROUP)}
+
+
 class _Group(click.Group):
-    """Turns the toolkit's typed errors into one-line messages and exit status 2."""
+    """Turns the toolkit's typed errors into one-line messages and exit status 2, and loads the
+    plugin command groups (``bench``, ``zoo``) on first use."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted({*super().list_commands(ctx), *_plugins()})
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        command = super().get_command(ctx, name)
+        if command is None and name in (plugins := _plugins()):
+            command = plugins[name].load()  # type: ignore[attr-defined]
+        return command
 
     def invoke(self, ctx: click.Context):  # type: ignore[no-untyped-def]
         try:
@@ -48,6 +69,11 @@ def demo(out: str, n_grasps: int, seed: int) -> None:
         click.echo(line)
     for line in run_pipeline_demo(out):
         click.echo(line)
+    from importlib.metadata import entry_points
+
+    for stage in entry_points(group="graspnet_planar.demo"):  # later stages: benchmark, model zoo
+        for line in stage.load()(out):
+            click.echo(line)
 
 
 @main.command()

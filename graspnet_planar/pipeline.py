@@ -15,7 +15,8 @@ by :func:`build_shard`:
    allows; the grasp point moves to ``fingertip − depth·camera_axis``);
 4. :func:`rescore` — collision of the gripper with every posed mesh and the table (exact mesh
    backend), then force closure on the mesh of the grasp's object; new μ; failures removed;
-5. projection to 6-D rectangles (:func:`graspnet_planar.conversions.planar_from_grasps6d`);
+5. projection to 6-D rectangles (:func:`graspnet_planar.conversions.planar_from_grasps6d`),
+   keeping those whose centre lies in the image (:func:`in_image`);
 6. :func:`refine` (optional) — depth sanity against the observed depth, top fraction by score,
    planar NMS by fingertip distance and closing angle.
 
@@ -43,6 +44,7 @@ from graspnet_planar.sources.graspnet import GraspLabels
 __all__ = [
     "SceneGeometry",
     "build_view_labels",
+    "in_image",
     "refine",
     "reorient",
     "rescore",
@@ -184,6 +186,15 @@ def rescore(grasps: Grasps6D, geometry: SceneGeometry, config: RescoreConfig) ->
     return grasps[keep].replace(friction_coefficient=mu[keep], score=1.1 - mu[keep])
 
 
+# --------------------------------------------------------------------------- stage 5
+def in_image(planar: PlanarGrasps, camera: CameraIntrinsics) -> PlanarGrasps:
+    """The rectangles whose centre lies in the image, ``u ∈ [−0.5, W − 0.5)``, ``v ∈ [−0.5, H − 0.5)``
+    (pixel centres at integers): a label whose fingertip centre is outside the picture cannot be
+    seen by a planar detector (and a submission may not contain it)."""
+    inside = (planar.u >= -0.5) & (planar.u < camera.width - 0.5) & (planar.v >= -0.5) & (planar.v < camera.height - 0.5)
+    return planar[inside]
+
+
 # --------------------------------------------------------------------------- stage 6
 def _planar_nms(
     planar: PlanarGrasps, camera: CameraIntrinsics, distance: float, angle_deg: float
@@ -247,7 +258,7 @@ def build_view_labels(
     axis = camera_to_table[:3, 2]
     chosen = select_grasps(candidates, axis, config.grasps.max_approach_deg)
     upright = rescore(reorient(chosen, axis), geometry, config.rescore)
-    planar = planar_from_grasps6d(upright.transformed(rigid_inverse(camera_to_table)), camera)
+    planar = in_image(planar_from_grasps6d(upright.transformed(rigid_inverse(camera_to_table)), camera), camera)
     if config.refine.enabled:
         if depth_image is None:
             raise ValueError("refine.enabled needs the view's depth image")

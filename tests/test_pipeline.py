@@ -118,3 +118,12 @@ def test_refine_depth_sanity_top_fraction_nms(rng):
                  RefineConfig(enabled=True, top_fraction=0.25, nms_distance=0.0))  # fmt: skip
     assert len(top) == 10
     assert len(refine(PlanarGrasps.empty(), depth, cam, cfg)) == 0
+
+
+def test_in_image_keeps_centres_inside():
+    from graspnet_planar.pipeline import in_image
+
+    cam = CameraIntrinsics(fx=500, fy=500, cx=160, cy=120, width=320, height=240)
+    p = PlanarGrasps(u=[-0.6, -0.5, 319.4, 319.5, 10.0], v=[5.0, 5.0, 5.0, 5.0, 239.6], d=[0.5] * 5, w=[10.0] * 5,
+                     h=[5.0] * 5, theta=[0.0] * 5)  # fmt: skip
+    assert in_image(p, cam).u.tolist() == [-0.5, 319.4]

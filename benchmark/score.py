@@ -1,0 +1,94 @@
+"""Scoring a submission: validate it, score every scene through the executor seam, build the report.
+
+Per scene (one job): the scene's ground truth is loaded once (:class:`SceneGroundTruth`), then each
+scored view's rows are read, converted to camera-frame 6-DoF grasps (:func:`to_grasps6d`) and
+scored (:func:`evaluate_view`). The planar track scores only the views with camera tilt under the
+protocol's limit. Nothing is scored before the whole submission validates.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from benchmark.protocol import Protocol
+from benchmark.report import build_report
+from benchmark.submission import Submission, to_grasps6d, validate
+from graspnet_planar.errors import SubmissionError
+from graspnet_planar.geometry.views import camera_tilt_deg
+from graspnet_planar.sources.graspnet import GraspNetDataset
+
+__all__ = ["scored_views", "score_scene", "score_submission"]
+
+
+def scored_views(dataset: GraspNetDataset, scene: int, camera: str, protocol: Protocol) -> list[int]:
+    """The views of a scene the protocol scores (all, or those with camera tilt under its limit)."""
+    views = dataset.view_ids(scene, camera)
+    if protocol.max_view_tilt_deg is None:
+        return views
+    tilt = camera_tilt_deg(dataset.camera_to_table(scene, camera))
+    return [v for v in views if tilt[v] < protocol.max_view_tilt_deg]
+
+
+def score_scene(root: str, pred: str, scene: int, camera: str, protocol: Protocol) -> dict[int, npt.NDArray[np.float64]]:
+    """P@k arrays ``{view: (top_k, n_mu)}`` of one scene (runs in a worker)."""
+    from benchmark.evaluate import SceneGroundTruth, evaluate_view
+
+    dataset = GraspNetDataset(Path(root))
+    gt = SceneGroundTruth.load(dataset, scene, camera, protocol)
+    intrinsics = dataset.intrinsics(scene, camera)
+    out = {}
+    with Submission.open(pred) as submission:
+        fmt = submission.format
+        for view in scored_views(dataset, scene, camera, protocol):
+            rows = submission.load_view(scene, camera, view)
+            depth = dataset.depth(scene, camera, view) if fmt == "graspnetapi-rect" else None
+            grasps = to_grasps6d(
+                rows, fmt, camera_intrinsics=intrinsics, depth_image=depth,
+                grasp_depth=protocol.planar_grasp_depth or 0.02,
+            )  # fmt: skip
+            out[view] = evaluate_view(grasps, gt, view, protocol, stored_dtype=rows.dtype).precision
+    return out
+
+
+def score_submission(
+    root: str | os.PathLike[str],
+    pred: str | os.PathLike[str],
+    *,
+    camera: str,
+    scenes: Sequence[int],
+    split: str,
+    protocol: Protocol,
+    executor: Executor,
+    on_scene: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """Validate, score every scene, and return the report JSON.
+
+    Raises
+    ------
+    SubmissionError
+        The submission does not validate; ``.problems`` holds every problem (file, row, message).
+    """
+    dataset = GraspNetDataset(Path(root))
+    with Submission.open(pred) as submission:
+        views = {s: scored_views(dataset, s, camera, protocol) for s in scenes}
+        problems = validate(submission, dataset=dataset, scenes=list(scenes), camera=camera, views=views,
+                            protocol=protocol)  # fmt: skip
+        if problems:
+            error = SubmissionError(f"{pred}: {len(problems)} problems; nothing was scored")
+            error.problems = list(problems)  # type: ignore[attr-defined]
+            raise error
+        meta = {"sha256": submission.sha256, **{k: v for k, v in submission.meta.items() if k != "schema"}}
+    futures = {executor.submit(score_scene, str(root), str(pred), s, camera, protocol): s for s in scenes}
+    precision = {}
+    for fut in as_completed(futures):
+        precision[futures[fut]] = fut.result()
+        if on_scene:
+            on_scene(futures[fut])
+    return build_report(protocol=protocol, precision=precision, camera=camera, split=split, submission=meta)
