@@ -90,7 +90,9 @@ bench.add_command(validate_command)
 @click.option("--root", type=click.Path(exists=True, file_okay=False, path_type=Path), required=True,
               help="GraspNet-1Billion tree with the ground truth (real or synthetic).")  # fmt: skip
 @click.option("--camera", type=click.Choice(["realsense", "kinect"]), required=True)
-@click.option("--split", type=click.Choice(_SPLITS), default=None, help="test_seen | test_similar | test_novel | test | custom")
+@click.option(
+    "--split", type=click.Choice(_SPLITS), default=None, help="test_seen | test_similar | test_novel | test | custom"
+)
 @click.option("--scenes", default=None, help="Scene ids with --split custom, e.g. 100-102.")
 @click.option("--pred", type=click.Path(exists=True, path_type=Path), required=True, help="Submission folder or .zip.")
 @click.option("--protocol", "protocol_name", type=click.Choice(sorted(PROTOCOLS)), default="graspnet-planar-v1",
@@ -118,9 +120,10 @@ def score_command(root: Path, camera: str, split: str | None, scenes: str | None
     ids = parse_id_ranges(scenes, what="--scenes") if split == "custom" else scene_ids(split)
     protocol = PROTOCOLS[protocol_name]
     try:
-        with tqdm(total=len(ids), desc="scenes", unit="scene") as bar, make_executor(
-            executor, jobs=jobs, scheduler=scheduler
-        ) as pool:
+        with (
+            tqdm(total=len(ids), desc="scenes", unit="scene") as bar,
+            make_executor(executor, jobs=jobs, scheduler=scheduler) as pool,
+        ):
             report = score_submission(root, pred, camera=camera, scenes=ids, split=split, protocol=protocol,
                                       executor=pool, on_scene=lambda _: bar.update())  # fmt: skip
     except SubmissionError as exc:
@@ -143,8 +146,13 @@ def score_command(root: Path, camera: str, split: str | None, scenes: str | None
 @click.option("--format", "fmt", type=click.Choice(["md", "html", "csv", "table"]), default="md", show_default=True,
               help="table = the paper's Table II text layout.")  # fmt: skip
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None, help="Write here, not stdout.")
-@click.option("--fail-under", "fail_under", multiple=True, metavar="METRIC=PERCENT",
-              help="CI gate, e.g. AP=40 or test_seen:AP0.8=50 (repeatable); exit 1 when any report is below.")  # fmt: skip
+@click.option(
+    "--fail-under",
+    "fail_under",
+    multiple=True,
+    metavar="METRIC=PERCENT",
+    help="CI gate, e.g. AP=40 or test_seen:AP0.8=50 (repeatable); exit 1 when any report is below.",
+)
 def leaderboard_command(reports: tuple[Path, ...], fmt: str, out: Path | None, fail_under: tuple[str, ...]) -> None:
     """Render a leaderboard from report JSON files (for CI), optionally failing under thresholds."""
     from benchmark.report import check_fail_under, leaderboard, load_report, table_ii

@@ -48,12 +48,14 @@ Ground truth (``eval_scene`` set-up; ``get_scene_models``, ``get_model_poses``).
     walking that order, each surviving grasp removes every later survivor with
     ``t < nms_translation`` **and** ``r < rotation`` (both strict), where
     ``t = sqrt((dx² + dy²) + dz²)`` and ``r = acos(0.5·(clip(trace(R_i R_jᵀ), −1, 3) − 1))``,
-    the trace summed as ``Σ_i ((R_i0·S_i0 + R_i1·S_i1) + R_i2·S_i2)`` in that order, in double;
-    the threshold is ``nms_rotation_deg / 180 · π`` as graspnetAPI writes it. A removed grasp
-    removes nothing. No jaw symmetry: a 180° flip about the approach is 180° apart. We evaluate
-    the same expressions in numpy on the candidate pairs a KD-tree returns (radius grown by
-    1e-9), and use ``math.acos`` (libm, as C++'s ``acos``) where numpy's ``arccos`` lands within
-    1e-9 of the threshold. The output keeps the sorted order.
+    the diagonal of ``R_i R_jᵀ`` accumulated as ``(R_a0·S_a0 + R_a1·S_a1) + R_a2·S_a2`` and the
+    trace as ``(d0 + d1) + d2``, in double; the threshold is ``nms_rotation_deg / 180 · π`` as
+    graspnetAPI writes it. A removed grasp removes nothing. No jaw symmetry: a 180° flip about the
+    approach is 180° apart. The output keeps the sorted order. We evaluate the same expressions
+    in numpy, only on candidate pairs: a KD-tree on ``(t, s·R)`` in 12-D returns every pair that
+    can pass both thresholds (``‖ΔR‖_F² < 4 − 4 cos r``), and ``math.acos`` (libm, as C++'s
+    ``acos``) decides where numpy's ``arccos`` lands within 1e-9 of the threshold. Exact against
+    grasp_nms on tie-heavy sets, including the order.
 3. Assignment (``eval_grasp``, ``compute_closest_points``).
     Each kept grasp goes to the object owning the nearest posed voxelised model point to its
     *translation* (``np.argmin`` of ``np.linalg.norm``: first index on exact ties; no distance
@@ -75,6 +77,9 @@ Ground truth (``eval_scene`` set-up; ``get_scene_models``, ``get_model_poses``).
     inequalities (:class:`~graspnet_planar.scoring.collision.PointCollisionChecker`);
     ``empty`` = fewer than ``empty_threshold`` points between the fingers (table points count);
     graspnetAPI's mask is ``collision | empty``. The ``height`` column is ignored (fixed 0.02).
+    We also drop the points no gripper of the object can reach (outside the cube of the
+    grippers' reach), which changes no count, and decide grasps that cannot reach the crop box at
+    all without testing: no collision, nothing between the fingers.
 7. Force closure (``collision_detection(return_dexgrasps=True)``, ``get_grasp_score``).
     Only for grasps that neither collide nor are empty (others score −1). The dex-net grasp is
     built per grasp with graspnetAPI's numpy calls: fingertip centre ``R·[depth, 0, 0]ᵀ + t``
@@ -98,6 +103,13 @@ Known quirks, and what we do
       before the evaluator sees them.
     * dex-net's SDF outside its grid uses 1000 random surface nodes; ours uses all of them
       (only matters for SDFs padded by fewer than ~3 cells; see :mod:`graspnet_planar.scoring.sdf`).
+    * Poses: we round our quaternion → matrix to float32; graspnetAPI goes quaternion → Euler
+      angles (degrees) → matrix first, so an entry can differ in its last float32 bit near 0
+      (seen: ≤ 3e-16 absolute).
+    * Grasps deeper than 1e6 m are not tested for collision (they can never score: their
+      fingertips are that far from every object); they count as empty. Coordinates too large to
+      square are handled without overflow (graspnetAPI's ``inf`` distances give the same
+      decisions).
     * Our voxelised points are sorted, open3d's are in hash order: an *exact* distance tie
       between points of two objects could be broken differently (never seen in practice).
     * Gripper-frame coordinates are computed without BLAS (graspnetAPI: ``np.matmul``), so a
@@ -124,7 +136,7 @@ from graspnet_planar.scoring.contacts import friction_grid_score
 from graspnet_planar.scoring.sdf import SdfContactFinder
 from graspnet_planar.sources.graspnet import GraspNetDataset
 
-__all__ = ["SceneGroundTruth", "ViewEvaluation", "evaluate_scene", "evaluate_view"]
+__all__ = ["SceneGroundTruth", "ViewEvaluation", "evaluate_scene", "evaluate_view", "grasp_nms", "grasp_nms_order"]
 
 log = logging.getLogger(__name__)
 
@@ -137,8 +149,15 @@ _STL_THRESHOLD = 16
 _SLACK = 1e-9
 #: Grasp depths beyond this (metres) are not tested for collision: such a grasp scores −1.
 _MAX_REACH = 1e6
+#: Samples per jaw the SDF march examines per pass (results do not depend on it; fewer passes
+#: suit the few grasps per object that reach force closure).
+_SDF_BLOCK = 32
 #: Candidate pairs of the NMS tested per batch (bounds the temporaries).
 _PAIR_BATCH = 1 << 18
+#: NMS gathers all candidate pairs at once up to this many (~16 bytes each), else works in blocks.
+_MAX_PAIRS = 20_000_000
+#: Grasps per block (in rank order) of the memory-bounded NMS.
+_NMS_BLOCK = 64
 
 
 def _readonly(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
@@ -265,8 +284,17 @@ def _libstdcxx_sort_descending(keys: list[float], depth_limit: int | None = None
         introsort_loop(0, n, 2 * (n.bit_length() - 1) if depth_limit is None else depth_limit)
         if n > _STL_THRESHOLD:
             insertion_sort(0, _STL_THRESHOLD)
-            for i in range(_STL_THRESHOLD, n):
-                linear_insert(i)
+            for i in range(_STL_THRESHOLD, n):  # __unguarded_insertion_sort, inlined
+                value = a[i]
+                value_key = k[value]
+                prev = i - 1
+                if value_key > k[a[prev]]:
+                    last = i
+                    while value_key > k[a[prev]]:
+                        a[last] = a[prev]
+                        last = prev
+                        prev -= 1
+                    a[last] = value
         else:
             insertion_sort(0, n)
     return a
@@ -291,6 +319,63 @@ def grasp_nms_order(score: npt.ArrayLike) -> _IntArray:
     return np.asarray(_libstdcxx_sort_descending(s.tolist()), dtype=np.int64)
 
 
+def _nms_space(grasps: Grasps6D, t_thresh: float, r_thresh: float) -> tuple[_FloatArray, float, float]:
+    """Points, radius and Minkowski p of a KD-tree query that returns every pair of grasps that
+    may be within both NMS thresholds (a superset; the exact test follows).
+
+    A pair within them has ``‖t_i − t_j‖ < t`` and ``‖R_i − R_j‖_F² = ‖R_i‖² + ‖R_j‖² − 2 tr(R_i R_jᵀ)
+    < 4 − 4 cos r`` (plus the slack of rotations orthonormal to 1e-5), so it is within
+    ``sqrt(t² + (s·F)²)`` in the 12-D embedding ``(t, s·R)``: far fewer candidates than on
+    translations alone. Coordinates too large to square go to a Chebyshev query on translations.
+    """
+    translation = grasps.translation
+    n = translation.shape[0]
+    if np.abs(translation).max() > 1e100:
+        return translation, t_thresh * (1.0 + _SLACK), np.inf
+    frobenius = math.sqrt(4.0 - 4.0 * math.cos(min(r_thresh, math.pi)) + 1e-4)
+    scale = 0.5 * t_thresh / frobenius
+    embedded = np.concatenate([translation, grasps.rotation.reshape(n, 9) * scale], axis=1)
+    return embedded, math.hypot(t_thresh, scale * frobenius) * (1.0 + 1e-6), 2.0
+
+
+class _SuppressionTest:
+    """grasp_nms's ``iou(current, later).smaller(thresholds)`` on arrays of pairs, with the same
+    double expressions in the same order (component-major copies make the gathers fast)."""
+
+    def __init__(self, grasps: Grasps6D, t_thresh: float, r_thresh: float) -> None:
+        n = len(grasps)
+        self.t_comp = np.ascontiguousarray(grasps.translation.T)
+        self.r_comp = np.ascontiguousarray(grasps.rotation.reshape(n, 9).T)
+        self.t_thresh = t_thresh
+        self.r_thresh = r_thresh
+
+    def __call__(self, i: _IntArray, j: _IntArray) -> npt.NDArray[np.bool_]:
+        t_comp, r_comp = self.t_comp, self.r_comp
+        out = np.zeros(i.size, dtype=bool)
+        for start in range(0, i.size, _PAIR_BATCH):
+            a, b = i[start : start + _PAIR_BATCH], j[start : start + _PAIR_BATCH]
+            with np.errstate(over="ignore", invalid="ignore"):
+                dx, dy, dz = (t_comp[k][a] - t_comp[k][b] for k in range(3))
+                near = np.flatnonzero(np.sqrt((dx * dx + dy * dy) + dz * dz) < self.t_thresh)
+            a, b = a[near], b[near]
+            # trace(R_a R_bᵀ): rm[c][c] accumulates k = 0, 1, 2; trace = (rm00 + rm11) + rm22
+            diagonal = [
+                (r_comp[3 * c][a] * r_comp[3 * c][b] + r_comp[3 * c + 1][a] * r_comp[3 * c + 1][b])
+                + r_comp[3 * c + 2][a] * r_comp[3 * c + 2][b]
+                for c in range(3)
+            ]
+            trace = (diagonal[0] + diagonal[1]) + diagonal[2]
+            trace = np.where(trace > 3.0, 3.0, trace)
+            trace = np.where(trace < -1.0, -1.0, trace)
+            cosine = 0.5 * (trace - 1.0)
+            angle = np.arccos(cosine)
+            close = angle < self.r_thresh
+            for u in np.flatnonzero(np.abs(angle - self.r_thresh) <= 1e-9).tolist():
+                close[u] = math.acos(float(cosine[u])) < self.r_thresh  # libm, as the C++ acos
+            out[start + near[close]] = True
+        return out
+
+
 def grasp_nms(grasps: Grasps6D, protocol: Protocol) -> _IntArray:
     """graspnetAPI's ``GraspGroup.nms(nms_translation, nms_rotation)`` (grasp_nms 1.0.2), exactly.
 
@@ -305,6 +390,13 @@ def grasp_nms(grasps: Grasps6D, protocol: Protocol) -> _IntArray:
     -------
     (k,) int64
         Indices of the kept grasps, in grasp_nms's output order (descending score).
+
+    Notes
+    -----
+    All candidate pairs are gathered at once when a sample of the grasps predicts at most
+    :data:`_MAX_PAIRS` of them; denser submissions (e.g. thousands of copies of one grasp) are
+    resolved block by block in rank order, each block's surviving grasps querying their own
+    neighbours, so memory stays bounded. Both give the same result.
     """
     from scipy.spatial import cKDTree
 
@@ -312,60 +404,64 @@ def grasp_nms(grasps: Grasps6D, protocol: Protocol) -> _IntArray:
     if n == 0:
         return np.zeros(0, dtype=np.int64)
     order = grasp_nms_order(np.asarray(grasps.score, dtype=np.float64))
-    rank = np.empty(n, dtype=np.int64)
-    rank[order] = np.arange(n)
     t_thresh = float(protocol.nms_translation)
     r_thresh = protocol.nms_rotation_deg / 180 * np.pi  # eval_grasp: 30.0/180*np.pi
-    translation = grasps.translation
-    rotation = grasps.rotation.reshape(n, 9)
-
-    # candidate pairs within the translation threshold, oriented earlier rank → later rank
-    # (Chebyshev distances, a superset, where squares of huge coordinates would overflow the tree)
-    norm = 2.0 if np.abs(translation).max() <= 1e100 else np.inf
-    pairs = cKDTree(translation).query_pairs(t_thresh * (1.0 + _SLACK) + 1e-15, p=norm, output_type="ndarray")
-    swap = rank[pairs[:, 0]] > rank[pairs[:, 1]]
-    first = np.where(swap, pairs[:, 1], pairs[:, 0]).astype(np.int64)
-    second = np.where(swap, pairs[:, 0], pairs[:, 1]).astype(np.int64)
-    source_parts, target_parts = [], []
-    for start in range(0, first.size, _PAIR_BATCH):
-        # grasp_nms's iou(current, later): the same double expressions, in the same order
-        i, j = first[start : start + _PAIR_BATCH], second[start : start + _PAIR_BATCH]
-        with np.errstate(over="ignore", invalid="ignore"):
-            d = translation[i] - translation[j]
-            dist = np.sqrt((d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]) + d[:, 2] * d[:, 2])
-        near = dist < t_thresh
-        i, j = i[near], j[near]
-        p = rotation[i] * rotation[j]
-        # rm[i][i] accumulates k = 0, 1, 2; trace = (rm00 + rm11) + rm22
-        diagonal0 = (p[:, 0] + p[:, 1]) + p[:, 2]
-        diagonal1 = (p[:, 3] + p[:, 4]) + p[:, 5]
-        diagonal2 = (p[:, 6] + p[:, 7]) + p[:, 8]
-        trace = (diagonal0 + diagonal1) + diagonal2
-        trace = np.where(trace > 3.0, 3.0, trace)
-        trace = np.where(trace < -1.0, -1.0, trace)
-        cosine = 0.5 * (trace - 1.0)
-        angle = np.arccos(cosine)
-        close = angle < r_thresh
-        for u in np.flatnonzero(np.abs(angle - r_thresh) <= 1e-9).tolist():
-            close[u] = math.acos(float(cosine[u])) < r_thresh  # libm, as the C++ acos
-        source_parts.append(i[close])
-        target_parts.append(j[close])
-    if not source_parts or sum(x.size for x in source_parts) == 0:
+    if not t_thresh > 0:  # nothing is closer than 0
         return order
-    source = np.concatenate(source_parts)
-    target = np.concatenate(target_parts)
-    # greedy pass in rank order: a kept grasp removes its later neighbours
-    by_source = np.argsort(rank[source], kind="stable")
+    rank = np.empty(n, dtype=np.int64)
+    rank[order] = np.arange(n)
+    points, radius, norm = _nms_space(grasps, t_thresh, r_thresh)
+    tree = cKDTree(points, leafsize=32)
+    suppresses = _SuppressionTest(grasps, t_thresh, r_thresh)
+    removed = np.zeros(n, dtype=bool)
+
+    sample = np.linspace(0, n - 1, min(n, 256)).astype(np.int64)
+    expected = float(np.mean(tree.query_ball_point(points[sample], radius, p=norm, return_length=True))) * n / 2
+    if expected <= _MAX_PAIRS:
+        pairs = tree.query_pairs(radius, p=norm, output_type="ndarray").astype(np.int64)
+        swap = rank[pairs[:, 0]] > rank[pairs[:, 1]]  # orient each pair earlier rank → later rank
+        first = np.where(swap, pairs[:, 1], pairs[:, 0])
+        second = np.where(swap, pairs[:, 0], pairs[:, 1])
+        del pairs, swap
+        close = suppresses(first, second)
+        _greedy(first[close], second[close], order, rank, removed)
+        return order[~removed[order]]
+
+    for start in range(0, n, _NMS_BLOCK):
+        sources = order[start : start + _NMS_BLOCK]
+        sources = sources[~removed[sources]]  # removed grasps remove nothing
+        if sources.size == 0:
+            continue
+        found = cKDTree(points[sources]).sparse_distance_matrix(tree, radius, p=norm, output_type="ndarray")
+        first = sources[found["i"].astype(np.int64)]
+        second = found["j"].astype(np.int64)
+        del found
+        later = (rank[second] > rank[first]) & ~removed[second]
+        first, second = first[later], second[later]
+        close = suppresses(first, second)
+        _greedy(first[close], second[close], sources, rank, removed)
+    return order[~removed[order]]
+
+
+def _greedy(
+    source: _IntArray, target: _IntArray, order: _IntArray, rank: _IntArray, removed: npt.NDArray[np.bool_]
+) -> None:
+    """Walk ``order`` (sources in rank order): a grasp not yet removed removes its targets.
+
+    ``removed`` is updated in place; the order of the targets of one source does not matter.
+    """
+    if source.size == 0:
+        return
+    by_source = np.argsort(rank[source])
     source_rank = rank[source][by_source]
     target = target[by_source]
-    starts = np.searchsorted(source_rank, np.arange(n), side="left")
-    stops = np.searchsorted(source_rank, np.arange(n), side="right")
-    removed = np.zeros(n, dtype=bool)
+    ranks = rank[order]
+    starts = np.searchsorted(source_rank, ranks, side="left")
+    stops = np.searchsorted(source_rank, ranks, side="right")
     has_edges = np.flatnonzero(stops > starts)
     for g, lo, hi in zip(order[has_edges].tolist(), starts[has_edges].tolist(), stops[has_edges].tolist(), strict=True):
         if not removed[g]:
             removed[target[lo:hi]] = True
-    return order[~removed[order]]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -431,6 +527,8 @@ class SceneGroundTruth:
         SourceDataError
             If annotation 0 is missing or a view's XML lists fewer objects than annotation 0's.
         """
+        import scipy.spatial  # noqa: F401  (the KD-trees of every view: imported during set-up)
+
         views = dataset.view_ids(scene, camera)
         if 0 not in views:
             raise SourceDataError(
@@ -441,7 +539,10 @@ class SceneGroundTruth:
         for object_id in object_ids.tolist():
             points = voxel_down_sample(dataset.model(object_id).points, protocol.voxel_size)
             model_points.append(_readonly(points))
-            finders.append(SdfContactFinder(dataset.model_sdf(object_id)))
+            finder = SdfContactFinder(dataset.model_sdf(object_id), block_samples=_SDF_BLOCK)
+            # build the SDF's lookup tables now (set-up), not during the first view
+            finder.find_contacts(np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]), np.zeros(1))
+            finders.append(finder)
         camera_poses = dataset.camera_poses(scene, camera)
         align = dataset.cam0_wrt_table(scene, camera)
         object_poses, table_poses = {}, {}
@@ -609,13 +710,33 @@ def _in_open_box(points: _FloatArray, low: _FloatArray, high: _FloatArray) -> np
     )  # fmt: skip
 
 
-def _can_reach(grasps: Grasps6D, low: _FloatArray, high: _FloatArray, gripper: GripperSpec) -> npt.NDArray[np.bool_]:
-    """(n,) bool: some gripper region may touch the box ``(low, high)`` (False = provably not).
+def _near_grippers(points: _FloatArray, grasps: Grasps6D, gripper: GripperSpec) -> npt.NDArray[np.bool_]:
+    """(m,) bool: the point lies, within 1e-9 m, in the gripper-frame bounding box of some
+    grasp's regions (fingers, palm, closing region); a point outside all of them is in no region.
 
-    Every region lies within ``max(depth, base + palm)`` along the approach, ``width/2 +
-    thickness`` along the closing axis and ``height/2`` across of the grasp point, so within
-    that sum of the grasp point. Grasps deeper than :data:`_MAX_REACH` cannot be tested in
-    floating point (and can never score: their fingertips are that far from every object).
+    Memory: (n, m) per coordinate; called with one object's grasps (at most ``per_object_top``
+    plus score ties).
+    """
+    keep = np.zeros(points.shape[0], dtype=bool)
+    tolerance = 1e-9
+    back = -(gripper.finger_base + gripper.palm_thickness) - tolerance
+    for start in range(0, len(grasps), 16):
+        part = grasps[start : start + 16]
+        front = np.maximum(part.depth, -gripper.finger_base) + tolerance
+        side = part.width / 2.0 + gripper.finger_thickness + tolerance
+        half_height = gripper.finger_height / 2.0 + tolerance
+        local = np.matmul(points[None, :, :] - part.translation[:, None, :], part.rotation)  # (n, m, 3)
+        x, y, z = local[:, :, 0], local[:, :, 1], local[:, :, 2]
+        inside = (np.abs(z) < half_height) & (x > back) & (x < front[:, None]) & (np.abs(y) < side[:, None])
+        keep |= inside.any(axis=0)
+    return keep
+
+
+def _gripper_reach(grasps: Grasps6D, gripper: GripperSpec) -> _FloatArray:
+    """(n,) float64: a radius around each grasp point holding every gripper region (metres).
+
+    The regions span ``−(base + palm) … depth`` along the approach, ``width/2 + thickness``
+    along the closing axis and ``height/2`` across, so their farthest point is within the sum.
     """
     reach = (
         np.maximum(grasps.depth, gripper.finger_base + gripper.palm_thickness)
@@ -623,7 +744,15 @@ def _can_reach(grasps: Grasps6D, low: _FloatArray, high: _FloatArray, gripper: G
         + gripper.finger_thickness
         + gripper.finger_height / 2.0
     )
-    reach = reach * (1.0 + 1e-9) + 1e-12
+    return reach * (1.0 + 1e-9) + 1e-12
+
+
+def _can_reach(grasps: Grasps6D, reach: _FloatArray, low: _FloatArray, high: _FloatArray) -> npt.NDArray[np.bool_]:
+    """(n,) bool: the gripper may touch the box ``(low, high)`` (False = provably not).
+
+    Grasps deeper than :data:`_MAX_REACH` are not tested in floating point (they can never
+    score: their fingertips are that far from every object).
+    """
     with np.errstate(over="ignore", invalid="ignore"):
         offset = grasps.translation - np.clip(grasps.translation, low, high)
         distance = np.sqrt((offset * offset).sum(axis=1))
@@ -752,21 +881,31 @@ def evaluate_view(
     union_high = np.max([b[1] for b in boxes.values()], axis=0)
     table = table[_in_open_box(table, union_low, union_high)]
     poses = gt.object_poses[view]
+    evaluated = grasps[np.concatenate(selected)].replace(width=width[np.concatenate(selected)])
+    reach_all = _gripper_reach(evaluated, gripper)
     parts = []
-    for i, (low, high) in boxes.items():
-        members = selected[i]
-        workspace = np.concatenate(
-            [scene_points[_in_open_box(scene_points, low, high)], table[_in_open_box(table, low, high)]]
-        )
-        subset = grasps[members].replace(width=width[members])
+    offset = 0
+    for i, members in enumerate(selected):
+        if members.size == 0:
+            continue
+        low, high = boxes[i]
+        subset = evaluated[offset : offset + members.size]
+        reach = reach_all[offset : offset + members.size]
+        offset += members.size
         # a gripper that cannot reach the crop box touches none of its points: no collision,
         # nothing between the fingers (and no dex-net grasp can score that far from the object)
-        reachable = _can_reach(subset, low, high, gripper)
+        reachable = _can_reach(subset, reach, low, high)
         collision = np.zeros(members.size, dtype=bool)
         empty = np.full(members.size, protocol.empty_threshold > 0)
         friction = np.full(members.size, -1.0)
         check = np.flatnonzero(reachable)
         if check.size:
+            # the crop (strict, graspnetAPI's), thinned to the points near some gripper: points
+            # outside every gripper's bounding box lie in no region, so no count changes
+            workspace = np.concatenate(
+                [scene_points[_in_open_box(scene_points, low, high)], table[_in_open_box(table, low, high)]]
+            )
+            workspace = workspace[_near_grippers(workspace, subset[check], gripper)]
             checker = PointCollisionChecker(workspace, gripper, empty_threshold=protocol.empty_threshold)
             result = checker.check(subset[check])
             collision[check], empty[check] = result.collision, result.empty

@@ -139,7 +139,9 @@ def load_report(path: str | os.PathLike[str]) -> dict[str, Any]:
     if not isinstance(data, dict) or data.get("schema") != REPORT_SCHEMA:
         raise SubmissionError(f"{path}: not a graspnet-planar report (schema {data.get('schema')!r})")
     if data.get("schema_version") != REPORT_SCHEMA_VERSION:
-        raise SubmissionError(f"{path}: report schema version {data.get('schema_version')} (expected {REPORT_SCHEMA_VERSION})")
+        raise SubmissionError(
+            f"{path}: report schema version {data.get('schema_version')} (expected {REPORT_SCHEMA_VERSION})"
+        )
     return data
 
 

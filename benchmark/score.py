@@ -24,7 +24,7 @@ from graspnet_planar.errors import SubmissionError
 from graspnet_planar.geometry.views import camera_tilt_deg
 from graspnet_planar.sources.graspnet import GraspNetDataset
 
-__all__ = ["scored_views", "score_scene", "score_submission"]
+__all__ = ["score_scene", "score_submission", "scored_views"]
 
 
 def scored_views(dataset: GraspNetDataset, scene: int, camera: str, protocol: Protocol) -> list[int]:
@@ -36,7 +36,9 @@ def scored_views(dataset: GraspNetDataset, scene: int, camera: str, protocol: Pr
     return [v for v in views if tilt[v] < protocol.max_view_tilt_deg]
 
 
-def score_scene(root: str, pred: str, scene: int, camera: str, protocol: Protocol) -> dict[int, npt.NDArray[np.float64]]:
+def score_scene(
+    root: str, pred: str, scene: int, camera: str, protocol: Protocol
+) -> dict[int, npt.NDArray[np.float64]]:
     """P@k arrays ``{view: (top_k, n_mu)}`` of one scene (runs in a worker)."""
     from benchmark.evaluate import SceneGroundTruth, evaluate_view
 

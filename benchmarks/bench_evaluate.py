@@ -12,7 +12,7 @@ graspnetAPI through the oracle venv (``tests/oracle/graspnetapi_eval.py``, which
 view exclude the scene set-up (model and SDF loading), reported separately; peak memory is each
 process's maximum RSS. Every view's P@k array is compared (max |Δ|).
 
-    .venv/bin/python benchmarks/bench_evaluate.py [--root TREE] [--sizes 50 1000 10000] [--views 0 1 2 3]
+    .venv/bin/python benchmarks/bench_evaluate.py [--root TREE] [--sizes 50 1000 10000] [--views 0 1 2 3] [--keep]
 """
 
 from __future__ import annotations
@@ -26,11 +26,13 @@ import argparse
 import datetime
 import platform
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -71,8 +73,9 @@ def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 def predictions(root: Path, view: int, n: int, rng: np.random.Generator):  # type: ignore[no-untyped-def]
-    """n predicted grasps for a view: 40 % label grasps, 10 % wide, 10 % narrow, 5 % free space,
-    35 % random around the objects."""
+    """n predicted grasps for a view: 40 % near label grasps (label scores), 10 % of those with
+    wide jaws, 10 % with narrow (colliding) jaws, 5 % in free space, 35 % random around the
+    objects (random rotations, widths and scores)."""
     from graspnet_planar.grasps import Grasps6D
     from graspnet_planar.sources.graspnet import GraspNetDataset
 
@@ -82,11 +85,15 @@ def predictions(root: Path, view: int, n: int, rng: np.random.Generator):  # typ
     counts = np.array([0.4, 0.1, 0.1, 0.05, 0.35]) * n
     n_good, n_wide, n_narrow, n_free = (max(1, int(c)) for c in counts[:4])
     n_near = max(1, n - n_good - n_wide - n_narrow - n_free)
-    good = labels[rng.integers(0, len(labels), n_good)]
-    wide = labels[rng.integers(0, len(labels), n_wide)]
-    wide = wide.replace(width=rng.uniform(0.105, 0.2, n_wide), score=rng.random(n_wide))
-    narrow = labels[rng.integers(0, len(labels), n_narrow)]
-    narrow = narrow.replace(width=np.full(n_narrow, 0.01), score=rng.random(n_narrow))
+
+    def near_labels(m: int):  # type: ignore[no-untyped-def]
+        """m label grasps moved by ~1 mm (a network's regression noise): no exact duplicates."""
+        picked = labels[rng.integers(0, len(labels), m)]
+        return picked.replace(translation=picked.translation + rng.normal(scale=0.001, size=(m, 3)))
+
+    good = near_labels(n_good)  # label scores: exact ties
+    wide = near_labels(n_wide).replace(width=rng.uniform(0.105, 0.2, n_wide), score=rng.random(n_wide))
+    narrow = near_labels(n_narrow).replace(width=np.full(n_narrow, 0.01), score=rng.random(n_narrow))
     free = Grasps6D(
         rotation=random_rotations(rng, n_free),
         translation=rng.uniform(-0.1, 0.1, (n_free, 3)) + np.array([0.0, 0.0, 0.25]),
@@ -115,7 +122,7 @@ def worker(root: Path, dump: Path, views: list[int], out: Path) -> None:
 
     t0 = time.perf_counter()
     gt = SceneGroundTruth.load(GraspNetDataset(root), SCENE, CAMERA, GRASPNET_1BILLION_V1)
-    result = {"setup_seconds": np.array(time.perf_counter() - t0)}
+    result: dict[str, Any] = {"setup_seconds": np.array(time.perf_counter() - t0)}
     for view in views:
         rows = np.load(dump / f"scene_{SCENE:04d}" / CAMERA / f"{view:04d}.npy")
         t1 = time.perf_counter()
@@ -132,8 +139,10 @@ def main() -> None:
     parser.add_argument("--root", type=Path, help="an existing GraspNet tree (default: synthesise one)")
     parser.add_argument("--sizes", type=int, nargs="+", default=[50, 1000, 10000])
     parser.add_argument("--views", type=int, nargs="+", default=[0, 1, 2, 3])
-    parser.add_argument("--oracle", default=os.environ.get("GRASPNET_PLANAR_ORACLE", str(REPO / ".oracle-venv/bin/python")))
+    default_oracle = os.environ.get("GRASPNET_PLANAR_ORACLE", str(REPO / ".oracle-venv" / "bin" / "python"))
+    parser.add_argument("--oracle", default=default_oracle, help="graspnetAPI's interpreter (the oracle venv)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--keep", action="store_true", help="keep the temporary folder (tree, dumps, results)")
     parser.add_argument("--worker", nargs=3, metavar=("ROOT", "DUMP", "OUT"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -144,6 +153,7 @@ def main() -> None:
 
     work = Path(tempfile.mkdtemp(prefix="bench_evaluate_"))
     root = args.root
+    described = str(root)
     if root is None:
         from graspnet_planar.synth.generate import SynthConfig, generate_dataset
 
@@ -154,6 +164,7 @@ def main() -> None:
             label_density="tiny", cameras=(CAMERA,), seed=args.seed,
         )  # fmt: skip
         generate_dataset(root, config, jobs=2)
+        described = f"synthetic tree (synth: 6 objects, tiny labels, seed {args.seed})"
         print(f"synthesised {root} in {time.perf_counter() - t0:.0f} s", flush=True)
 
     rows_out = []
@@ -167,8 +178,9 @@ def main() -> None:
             np.save(folder / f"{view:04d}.npy", rows)
         views = [str(v) for v in args.views]
         theirs_out, ours_out = work / f"theirs_{size}.npz", work / f"ours_{size}.npz"
+        oracle_command = [args.oracle, str(ORACLE_SCRIPT), "eval", str(root), CAMERA, str(SCENE), str(dump)]
         subprocess.run(
-            [args.oracle, str(ORACLE_SCRIPT), "eval", str(root), CAMERA, str(SCENE), str(dump), str(theirs_out), *views],
+            [*oracle_command, str(theirs_out), *views],
             check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=one_core,
         )  # fmt: skip
         subprocess.run(
@@ -186,19 +198,23 @@ def main() -> None:
         )  # fmt: skip
         print(f"size {size}: graspnetAPI {t_theirs:.4f} s/view, ours {t_ours:.5f} s/view", flush=True)
 
+    if args.keep:
+        print(f"kept {work}")
+    else:
+        shutil.rmtree(work, ignore_errors=True)
     print()
     print(f"machine: {machine()}")
     print(f"date:    {datetime.datetime.now().isoformat(timespec='seconds')}")
     print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
-    print(f"scene:   {root} scene {SCENE} {CAMERA}, views {args.views}; one core each, single-threaded BLAS")
+    print(f"scene:   {described}, scene {SCENE} {CAMERA}, views {args.views}; one core each, single-threaded BLAS")
     print()
     print("| predictions/view | graspnetAPI s/view | ours s/view | speed-up | set-up s (theirs / ours) "
           "| peak RSS MiB (theirs / ours) | max abs dP@k |")  # fmt: skip
     print("|---|---|---|---|---|---|---|")
     for size, t_theirs, t_ours, s_theirs, s_ours, m_theirs, m_ours, diff in rows_out:
         print(
-            f"| {size:,} | {t_theirs:.3f} | {t_ours:.4f} | **{t_theirs / t_ours:.0f}×** | {s_theirs:.1f} / {s_ours:.1f} "
-            f"| {m_theirs / 1024:.0f} / {m_ours / 1024:.0f} | {diff:.1g} |"
+            f"| {size:,} | {t_theirs:.3f} | {t_ours:.4f} | **{t_theirs / t_ours:.0f}×** "
+            f"| {s_theirs:.1f} / {s_ours:.1f} | {m_theirs / 1024:.0f} / {m_ours / 1024:.0f} | {diff:.1g} |"
         )
 
 

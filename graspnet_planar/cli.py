@@ -9,7 +9,6 @@ import click
 
 from graspnet_planar import GraspnetPlanarError, __version__
 
-
 #: Entry-point group through which other packages (``benchmark``, ``model_zoo``) add command
 #: groups, so this package never imports them (the dependency runs the other way).
 PLUGIN_GROUP = "graspnet_planar.commands"

@@ -191,7 +191,9 @@ def in_image(planar: PlanarGrasps, camera: CameraIntrinsics) -> PlanarGrasps:
     """The rectangles whose centre lies in the image, ``u ∈ [−0.5, W − 0.5)``, ``v ∈ [−0.5, H − 0.5)``
     (pixel centres at integers): a label whose fingertip centre is outside the picture cannot be
     seen by a planar detector (and a submission may not contain it)."""
-    inside = (planar.u >= -0.5) & (planar.u < camera.width - 0.5) & (planar.v >= -0.5) & (planar.v < camera.height - 0.5)
+    inside = (
+        (planar.u >= -0.5) & (planar.u < camera.width - 0.5) & (planar.v >= -0.5) & (planar.v < camera.height - 0.5)
+    )
     return planar[inside]
 
 

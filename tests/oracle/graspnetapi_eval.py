@@ -43,6 +43,7 @@ import resource
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "oracle"))
 import graspnetapi_compat  # noqa: F401  (numpy.int etc. before graspnetAPI)
@@ -73,7 +74,7 @@ def run_eval(root: str, camera: str, scene_id: int, dump_folder: str, out: str, 
     for model in model_list:
         model_sampled = voxel_sample_points(model, 0.008)
         model_sampled_list.append(model_sampled)
-    dump: dict[str, np.ndarray] = {f"models_{i}": m for i, m in enumerate(model_sampled_list)}
+    dump: dict[str, Any] = {f"models_{i}": m for i, m in enumerate(model_sampled_list)}
     dump["setup_seconds"] = np.array(time.perf_counter() - t0)
 
     # ---- eval_scene, the per-ann loop (for the given ann ids only)

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import benchmark.evaluate as evaluate_module
 from benchmark.evaluate import (
     SceneGroundTruth,
     _libstdcxx_sort_descending,
@@ -199,8 +200,9 @@ def test_ground_truth_matches_graspnetapi(parity):
             np.testing.assert_allclose(gt.object_poses[view], oracle[f"poses_{view:04d}"], rtol=0, atol=1e-15)
 
 
-def test_nms_matches_grasp_nms(tmp_path, rng):
-    """Kept grasps and their order, with heavy score ties (libstdc++'s unstable sort decides)."""
+def test_nms_matches_grasp_nms(tmp_path, rng, monkeypatch):
+    """Kept grasps and their order, with heavy score ties (libstdc++'s unstable sort decides),
+    for the all-pairs path and the memory-bounded block path."""
     cases = []
     for n, spread, levels, angle in [(40, 1.0, 2, 3.0), (300, 0.05, 3, 0.6), (2000, 0.08, 5, 0.4), (5000, 5.0, 1, 3.0)]:
         rows = np.zeros((n, 17))
@@ -222,7 +224,14 @@ def test_nms_matches_grasp_nms(tmp_path, rng):
         np.save(tmp_path / f"in{i}.npy", rows)
         args += [str(tmp_path / f"in{i}.npy"), str(tmp_path / f"out{i}.npy")]
     run_oracle("nms", *args)
+    suppressed = []
     for i, rows in enumerate(cases):
+        expected = np.load(tmp_path / f"out{i}.npy")[:, 16].astype(int)
+        suppressed.append(len(rows) - len(expected))
+        np.testing.assert_array_equal(grasp_nms(grasps6d_from_rows(rows), P), expected)
+    assert suppressed[1] > 0 and suppressed[2] > 0
+    monkeypatch.setattr(evaluate_module, "_MAX_PAIRS", -1)  # force the block path
+    for i, rows in enumerate(cases[:3]):
         expected = np.load(tmp_path / f"out{i}.npy")[:, 16].astype(int)
         np.testing.assert_array_equal(grasp_nms(grasps6d_from_rows(rows), P), expected)
 
@@ -260,7 +269,7 @@ def slow_nms(grasps: Grasps6D, protocol: Protocol) -> list[int]:
     """grasp_nms's loop, one pair at a time."""
     import math
 
-    order = grasp_nms_order(grasps.score).tolist()
+    order = grasp_nms_order(np.asarray(grasps.score)).tolist()
     kept: list[int] = []
     alive = list(order)
     while alive:
@@ -278,7 +287,9 @@ def slow_nms(grasps: Grasps6D, protocol: Protocol) -> list[int]:
     return kept
 
 
-def test_nms_matches_slow_loop(rng):
+@pytest.mark.parametrize("max_pairs", [20_000_000, -1], ids=["all-pairs", "blocks"])
+def test_nms_matches_slow_loop(rng, monkeypatch, max_pairs):
+    monkeypatch.setattr(evaluate_module, "_MAX_PAIRS", max_pairs)
     n = 400
     grasps = Grasps6D(
         rotation=rotations_about(rng.uniform(0, 120, n)),
@@ -493,6 +504,7 @@ def test_degenerate_submissions_do_not_crash(tiny_tree, rng):
             translation=np.outer(np.arange(n), [0.0, 0.001, 0.0]) + np.array([1e300, 0.0, -1e300])
         ),
         "all identical": base[np.zeros(n, dtype=int)],
+        "30,000 copies of one grasp": base[np.zeros(30_000, dtype=int)].replace(score=rng.integers(0, 3, 30_000) / 3),
         "one grasp": base[:1],
         "scores all equal": base.replace(score=np.zeros(n)),
         "extreme scores": base.replace(score=np.linspace(-1e300, 1e300, n)),

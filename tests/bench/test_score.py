@@ -25,7 +25,9 @@ from graspnet_planar.sources.graspnet import GraspNetDataset
 def shards(tiny_tree, tmp_path_factory):
     out = tmp_path_factory.mktemp("score_shards")
     with ProcessPoolExecutor(2) as pool:
-        result = run_build(tiny_tree, out, plan_shards(tiny_tree, "realsense", [0, 1], load_config()), load_config(), pool)
+        result = run_build(
+            tiny_tree, out, plan_shards(tiny_tree, "realsense", [0, 1], load_config()), load_config(), pool
+        )
     assert not result.failed
     return out
 
