@@ -24,7 +24,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUME
 
 import argparse
 import datetime
-import platform
 import resource
 import shutil
 import subprocess
@@ -35,22 +34,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from machine_info import machine
 
 REPO = Path(__file__).resolve().parents[1]
 ORACLE_SCRIPT = REPO / "tests" / "oracle" / "graspnetapi_eval.py"
 SCENE, CAMERA = 0, "realsense"
-
-
-def machine() -> str:
-    model = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} logical cores, Python {platform.python_version()}, numpy {np.__version__}"
 
 
 def one_core() -> None:

@@ -15,13 +15,13 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse
 import datetime
-import platform
 import statistics
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from machine_info import machine
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -30,18 +30,6 @@ from scene import benchmark_scene, surface_grasps
 from graspnet_planar import Grasps6D
 from graspnet_planar.scoring.force_closure import ForceClosure, MeshContactFinder
 from graspnet_planar.scoring.sdf import SdfContactFinder, SignedDistanceField
-
-
-def machine() -> str:
-    model = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} logical cores, Python {platform.python_version()}, numpy {np.__version__}"
 
 
 def median_time(fn, repeats: int) -> float:  # type: ignore[no-untyped-def]

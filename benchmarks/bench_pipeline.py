@@ -18,7 +18,6 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse
 import datetime
-import platform
 import resource
 import statistics
 import sys
@@ -26,6 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from machine_info import machine
 
 from graspnet_planar.config import load_config
 from graspnet_planar.conversions import planar_from_grasps6d
@@ -41,15 +41,6 @@ from graspnet_planar.pipeline import (
     source_grasps,
 )
 from graspnet_planar.sources.graspnet import GraspNetDataset
-
-
-def machine() -> str:
-    model = "unknown CPU"
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            model = line.split(":", 1)[1].strip()
-            break
-    return f"{model}, {os.cpu_count()} logical cores, Python {platform.python_version()}, numpy {np.__version__}"
 
 
 def main() -> None:

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import numpy as np
+import pytest
 
 from graspnet_planar import Grasps6D
 
@@ -27,3 +31,19 @@ def random_grasps(rng: np.random.Generator, n: int, *, center=(0.0, 0.0, 0.5), s
         object_id=rng.integers(0, 88, n),
         source_index=np.arange(n),
     )
+
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def oracle_python() -> str:
+    """The graspnetAPI oracle interpreter: $GRASPNET_PLANAR_ORACLE (set by `make test`) or .oracle-venv.
+
+    Skips only when neither is there; a variable pointing nowhere is a failure.
+    """
+    path = os.environ.get("GRASPNET_PLANAR_ORACLE") or str(REPO / ".oracle-venv" / "bin" / "python")
+    if not Path(path).exists():
+        if os.environ.get("GRASPNET_PLANAR_ORACLE"):
+            pytest.fail(f"GRASPNET_PLANAR_ORACLE={path} does not exist")
+        pytest.skip("no graspnetAPI oracle venv: run `make oracle` (make test builds it)")
+    return path

@@ -4,12 +4,12 @@ cases, untouched inputs and degenerate submissions."""
 from __future__ import annotations
 
 import copy
-import os
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import oracle_python
 
 import benchmark.evaluate as evaluate_module
 from benchmark.evaluate import (
@@ -36,16 +36,6 @@ REPO = Path(__file__).resolve().parents[2]
 SCRIPT = REPO / "tests" / "oracle" / "graspnetapi_eval.py"
 P = GRASPNET_1BILLION_V1
 VIEWS = (0, 1, 2, 3)
-
-
-def oracle_python() -> str:
-    """The oracle interpreter: $GRASPNET_PLANAR_ORACLE (set by `make test`) or .oracle-venv."""
-    path = os.environ.get("GRASPNET_PLANAR_ORACLE") or str(REPO / ".oracle-venv" / "bin" / "python")
-    if not Path(path).exists():
-        if os.environ.get("GRASPNET_PLANAR_ORACLE"):
-            pytest.fail(f"GRASPNET_PLANAR_ORACLE={path} does not exist")
-        pytest.skip("no graspnetAPI oracle venv: run `make oracle` (make test builds it)")
-    return path
 
 
 def run_oracle(*args: str) -> None:

@@ -3,12 +3,12 @@ agrees with our reader on images, masks, poses and ``loadGrasp(format='6d')``.""
 
 from __future__ import annotations
 
-import os
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import oracle_python
 
 from graspnet_planar.conversions import grasps6d_to_rows
 from graspnet_planar.grasps import Grasps6D
@@ -16,16 +16,6 @@ from graspnet_planar.sources.graspnet import GraspNetDataset
 
 REPO = Path(__file__).resolve().parents[2]
 SCRIPT = REPO / "tests" / "oracle" / "graspnetapi_read.py"
-
-
-def oracle_python() -> str:
-    """The oracle interpreter: $GRASPNET_PLANAR_ORACLE (set by `make test`) or .oracle-venv."""
-    path = os.environ.get("GRASPNET_PLANAR_ORACLE") or str(REPO / ".oracle-venv" / "bin" / "python")
-    if not Path(path).exists():
-        if os.environ.get("GRASPNET_PLANAR_ORACLE"):
-            pytest.fail(f"GRASPNET_PLANAR_ORACLE={path} does not exist")
-        pytest.skip("no graspnetAPI oracle venv: run `make oracle` (make test builds it)")
-    return path
 
 
 @pytest.fixture(scope="module")
