@@ -99,6 +99,7 @@ import numpy.typing as npt
 
 from graspnet_planar.camera import CameraIntrinsics
 from graspnet_planar.errors import ConfigError, GeometryError
+from graspnet_planar.scoring.scene import check_pose
 
 __all__ = ["RenderObject", "RenderedView", "SensorNoise", "render_view", "wood_texture"]
 
@@ -123,19 +124,7 @@ _MAX_CORNER_PAIRS = 20_000_000  # above this, a mesh is flat-shaded (pathologica
 
 # ------------------------------------------------------------------------------------------ inputs
 def _check_pose(pose: npt.ArrayLike, what: str) -> npt.NDArray[np.float64]:
-    p = np.asarray(pose, dtype=np.float64)
-    if p.shape != (4, 4):
-        raise GeometryError(f"{what} must be a 4x4 transform, got shape {p.shape}")
-    if not np.all(np.isfinite(p)):
-        raise GeometryError(f"{what} holds NaN or infinity")
-    r = p[:3, :3]
-    if (
-        np.max(np.abs(p[3] - (0.0, 0.0, 0.0, 1.0))) > _POSE_TOLERANCE
-        or np.max(np.abs(r.T @ r - np.eye(3))) > _POSE_TOLERANCE
-        or np.linalg.det(r) < 0
-    ):
-        raise GeometryError(f"{what} must be a rigid transform (proper rotation, last row 0 0 0 1)")
-    return p
+    return check_pose(pose, what, tolerance=_POSE_TOLERANCE)
 
 
 @dataclass(frozen=True, eq=False)
