@@ -4,7 +4,7 @@
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
-EXTRAS := scoring,synth,shards,dask,dev
+EXTRAS := scoring,synth,shards,dask,server,zoo,dev
 STAMP  := $(VENV)/.installed
 
 .PHONY: demo test lint system-deps oracle clean

@@ -20,6 +20,24 @@ def _plugins() -> dict[str, object]:
     return {ep.name: ep for ep in entry_points(group=PLUGIN_GROUP)}
 
 
+#: The optional extra each plugin command needs (``pip install 'graspnet-planar[EXTRA]'``).
+_EXTRA_OF = {"bench": "scoring", "serve": "server", "worker": "server", "server": "server", "submit": "server",
+             "zoo": "zoo"}  # fmt: skip
+
+
+def _unavailable(name: str, exc: ImportError) -> click.Command:
+    """A stand-in for a plugin command whose optional dependencies are missing: says which extra to install."""
+    extra = _EXTRA_OF.get(name, "...")
+    message = f"'{name}' needs optional dependencies: pip install 'graspnet-planar[{extra}]' ({exc})"
+
+    def run() -> None:
+        click.echo(f"error: {message}", err=True)
+        sys.exit(2)
+
+    return click.Command(name, callback=run, help=f"(unavailable: {message})", context_settings={
+        "ignore_unknown_options": True, "allow_extra_args": True})  # fmt: skip
+
+
 class _Group(click.Group):
     """Turns the toolkit's typed errors into one-line messages and exit status 2, and loads the
     plugin command groups (``bench``, ``zoo``) on first use."""
@@ -30,7 +48,10 @@ class _Group(click.Group):
     def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
         command = super().get_command(ctx, name)
         if command is None and name in (plugins := _plugins()):
-            command = plugins[name].load()  # type: ignore[attr-defined]
+            try:
+                command = plugins[name].load()  # type: ignore[attr-defined]
+            except ImportError as exc:  # an optional extra is not installed
+                command = _unavailable(name, exc)
         return command
 
     def invoke(self, ctx: click.Context):  # type: ignore[no-untyped-def]
@@ -70,7 +91,7 @@ def demo(out: str, n_grasps: int, seed: int) -> None:
         click.echo(line)
     from importlib.metadata import entry_points
 
-    for stage in entry_points(group="graspnet_planar.demo"):  # later stages: benchmark, model zoo
+    for stage in sorted(entry_points(group="graspnet_planar.demo"), key=lambda ep: ep.name):  # benchmark, zoo
         for line in stage.load()(out):
             click.echo(line)
 
