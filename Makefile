@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 EXTRAS := scoring,synth,shards,dask,server,zoo,dev
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint system-deps oracle clean
+.PHONY: demo test lint system-deps test-deps oracle clean
 
 # graspnetAPI 1.2.11, the reference tool the parity tests compare against, in its own venv
 # (never in .venv: it needs pins the product must not carry). ~50 s and 1.3 GB on 2 cores.
@@ -17,8 +17,12 @@ ORACLE_STAMP := $(ORACLE_VENV)/.installed
 demo: system-deps $(STAMP)
 	$(BIN)/graspnet-planar demo
 
-test: system-deps $(STAMP) $(ORACLE_STAMP)
-	GRASPNET_PLANAR_ORACLE=$(CURDIR)/$(ORACLE_VENV)/bin/python $(BIN)/python -m pytest
+# The server tests start their own PostgreSQL (initdb + pg_ctl) and drive Debian's Chromium.
+CHROMIUM ?= /usr/bin/chromium
+
+test: system-deps test-deps $(STAMP) $(ORACLE_STAMP)
+	GRASPNET_PLANAR_ORACLE=$(CURDIR)/$(ORACLE_VENV)/bin/python GRASPNET_PLANAR_CHROMIUM=$(CHROMIUM) \
+	  $(BIN)/python -m pytest
 
 lint: $(STAMP)
 	$(BIN)/ruff check graspnet_planar benchmark model_zoo tests benchmarks
@@ -31,6 +35,23 @@ system-deps:
 	    (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0) >/dev/null; \
 	  else \
 	    echo "missing system package: run 'sudo apt-get install -y libusb-1.0-0', then try again" >&2; exit 1; \
+	  fi; \
+	fi
+
+# Only the tests need these: Chromium for the browser tests (Playwright drives Debian's build;
+# `playwright install` would download one), PostgreSQL server binaries for the API and queue tests.
+test-deps:
+	@missing=""; \
+	[ -x "$(CHROMIUM)" ] || missing="$$missing chromium"; \
+	ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || missing="$$missing postgresql"; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ]; then \
+	    apt-get update -qq >/dev/null; \
+	    pkgs=$$(echo $$missing | sed 's/postgresql/'"$$(apt-cache show postgresql-15 >/dev/null 2>&1 && echo postgresql-15 || echo postgresql)"'/'); \
+	    echo "installing Debian packages $$pkgs (for the server tests)"; \
+	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $$pkgs >/dev/null; \
+	  else \
+	    echo "missing system packages:$$missing; run 'sudo apt-get install -y$$missing', then try again" >&2; exit 1; \
 	  fi; \
 	fi
 
