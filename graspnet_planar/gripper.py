@@ -75,6 +75,16 @@ class GripperSpec:
     approach_sweep: float = 0.05
     grasp_depth: float = 0.02
 
+    @classmethod
+    def graspnet_baseline_detector(cls) -> GripperSpec:
+        """The gripper of graspnet-baseline's model-free collision detector (the DGCAN-CD filter).
+
+        Its fingers are 0.06 m long from the palm's front face to the fingertips, so with the
+        default δ = 0.02 m the palm sits 0.04 m behind the grasp point; everything else is the
+        GraspNet evaluation gripper.
+        """
+        return cls(finger_base=0.04)
+
     def __post_init__(self) -> None:
         for name in ("finger_thickness", "finger_height", "palm_thickness", "max_width", "grasp_depth"):
             value = getattr(self, name)

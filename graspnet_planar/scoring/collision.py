@@ -654,8 +654,19 @@ def voxel_down_sample(points: npt.ArrayLike, voxel_size: float) -> _FloatArray:
         raise GeometryError("points hold NaN or infinity")
     origin = pts.min(axis=0) - voxel_size * 0.5
     index = np.floor((pts - origin) / voxel_size).astype(np.int64)
-    _, inverse, counts = np.unique(index, axis=0, return_inverse=True, return_counts=True)
-    inverse = inverse.reshape(-1)
+    extent = index.max(axis=0) + 1
+    if float(np.prod(extent.astype(np.float64))) < 2.0**62:
+        # one int64 key per voxel, ordered like the index rows (x slowest): np.unique then sorts a
+        # vector instead of rows, ~10× faster on a depth image's 10⁶ points, same voxels and means
+        key = (index[:, 0] * extent[1] + index[:, 1]) * extent[2] + index[:, 2]
+        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    else:  # keys would overflow (a cloud spanning > 2⁶² voxels): sort the index rows
+        _, inverse, counts = np.unique(index, axis=0, return_inverse=True, return_counts=True)
+    return _voxel_means(pts, inverse.reshape(-1), counts)
+
+
+def _voxel_means(pts: _FloatArray, inverse: npt.NDArray[np.intp], counts: npt.NDArray[np.intp]) -> _FloatArray:
+    """Mean of the points of each voxel (points summed in input order)."""
     sums = np.stack([np.bincount(inverse, weights=pts[:, k], minlength=counts.size) for k in range(3)], axis=1)
     return sums / counts[:, None]
 

@@ -641,6 +641,27 @@ def test_voxel_down_sample_matches_open3d(rng):
     assert voxel_down_sample(np.zeros((0, 3)), 0.01).shape == (0, 3)
 
 
+def _voxel_down_sample_loop(points: np.ndarray, voxel_size: float) -> np.ndarray:
+    """Obviously correct: group the points by voxel in a dict, average, sort by voxel index."""
+    origin = points.min(axis=0) - voxel_size * 0.5
+    groups: dict[tuple[int, ...], list[np.ndarray]] = {}
+    for p in points:
+        groups.setdefault(tuple(int(i) for i in np.floor((p - origin) / voxel_size)), []).append(p)
+    return np.array([np.sum(groups[k], axis=0) / len(groups[k]) for k in sorted(groups)])
+
+
+def test_voxel_down_sample_equals_a_loop_and_is_ordered_by_voxel(rng):
+    points = rng.uniform(-0.3, 0.3, (4000, 3)) + np.array([0.0, 0.0, 0.6])
+    for size in (0.01, 0.037, 0.2):
+        np.testing.assert_allclose(voxel_down_sample(points, size), _voxel_down_sample_loop(points, size),
+                                   rtol=0, atol=1e-15)  # fmt: skip
+    # a cloud so spread out that packed voxel keys would overflow int64 takes the row-sorting path
+    far = np.array([[0.0, 0.0, 0.0], [1e7, 1e7, 1e7], [1e7, 1e7, 1e7 + 1e-4], [5.0, -3.0, 2.0]])
+    np.testing.assert_allclose(voxel_down_sample(far, 1e-3), _voxel_down_sample_loop(far, 1e-3), rtol=0, atol=1e-9)
+    with pytest.raises(GeometryError):
+        voxel_down_sample(points, 0.0)
+
+
 def test_from_scene_builds_voxelised_objects_and_the_slab(mixed_scene):
     checker = PointCollisionChecker.from_scene(mixed_scene)
     no_table = PointCollisionChecker.from_scene(mixed_scene, table_points=False)
