@@ -8,7 +8,8 @@ resizing and augmentation); :attr:`ViewMeta.scale` maps them back to the origina
 Conventions (``docs/conventions.md``): ``u, v`` pixels with the origin at the centre of the
 top-left pixel; ``d`` metres (camera-frame depth of the fingertips); ``w`` jaw opening and ``h``
 finger size in pixels at depth ``d``; ``θ`` radians, closing axis from +u toward +v, in
-``[-π/2, π/2)``; ``score`` the grasp quality (the shards' ``1.1 − μ``, 0.1 … 1.0, higher is better).
+``[-π/2, π/2)``; ``score`` the grasp quality (the shards' ``1.1 − μ``: 0.9 at μ = 0.2 down to −0.1 at
+μ = 1.2; higher is better).
 """
 
 from __future__ import annotations
