@@ -79,6 +79,26 @@ def test_a_tiny_batch_overfits(tiny_shards: Path, tmp_path: Path, tiny_registere
     assert last < first / 3, (first, last)
 
 
+@pytest.mark.slow
+def test_dgcan_overfits_a_tiny_batch_through_the_recipe(tiny_shards: Path, tmp_path: Path) -> None:
+    """The reference model through the same recipe: ResNet-18 DGCAN on two 160×90 views, 30 iterations,
+    the total loss falls below half of its start (measured: 4.09 → 1.79, mean of the first and last three)."""
+    from model_zoo.data import collate_views
+
+    small = ["model.name=dgcan", "model.backbone='resnet18'", "model.norm='batch'", "model.anchor_sizes=[4, 8, 16, 32]",
+             "model.gpn_samples=128", "model.train_pre_nms=500", "model.train_proposals=100", "model.roi_samples=16",
+             "model.roi_pool='avg'", "model.reg_normalizer='samples'"]  # fmt: skip
+    options = ["train.max_iters=30", "train.lr=0.01", "data.flip_prob=0.0", "data.rotate_prob=0.0",
+               "data.train_scenes='0'", "train.checkpoint_every=1000"]  # fmt: skip
+    cfg = load_zoo_config(None, [*BASE[1:], *small, *options])
+    views = make_dataset(cfg, tiny_shards, train=True)
+    result = train(cfg, out=tmp_path / "run", shards=tiny_shards, dataset=[views[0], views[1]],
+                   collate_fn=collate_views, progress=False)  # fmt: skip
+    losses = [m["loss"] for m in result.metrics]
+    first, last = sum(losses[:3]) / 3, sum(losses[-3:]) / 3
+    assert all(math.isfinite(x) for x in losses) and last < first / 2, (first, last)
+
+
 def test_resume_reproduces_an_uninterrupted_run(tiny_shards: Path, tmp_path: Path, tiny_registered: None) -> None:
     """With augmentation and data order seeded, "train 5" equals "train 2, stop, resume to 5" bit for bit."""
     cfg = load_zoo_config(None, [*BASE, "train.max_iters=5", "train.checkpoint_every=2", "train.keep_checkpoints=0"])
@@ -110,6 +130,15 @@ def test_resume_reproduces_an_uninterrupted_run(tiny_shards: Path, tmp_path: Pat
     other = load_zoo_config(None, [*BASE, "train.max_iters=7", "train.lr=0.01"])
     with pytest.raises(ConfigError, match="another recipe"):
         train(other, out=tmp_path / "resumed", shards=tiny_shards, progress=False, resume=True)
+
+
+def test_worker_processes_do_not_change_the_run(tiny_shards: Path, tmp_path: Path, tiny_registered: None) -> None:
+    cfg = load_zoo_config(None, [*BASE, "train.max_iters=2"])
+    here = train(cfg, out=tmp_path / "here", shards=tiny_shards, progress=False)
+    workers = load_zoo_config(None, [*BASE, "train.max_iters=2", "data.num_workers=1"])
+    there = train(workers, out=tmp_path / "there", shards=tiny_shards, progress=False)
+    a, b = load_checkpoint(here.weights).model, load_checkpoint(there.weights).model
+    assert all(torch.equal(a[k], b[k]) for k in a)
 
 
 def test_nan_loss_is_a_typed_error(tiny_shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
