@@ -122,10 +122,9 @@ def build_report(
 
 def write_report(path: str | os.PathLike[str], report: Mapping[str, Any]) -> None:
     """Write a report JSON atomically."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(report, indent=1, sort_keys=False) + "\n")
-    os.replace(tmp, path)
+    from graspnet_planar.fileio import write_text_atomic
+
+    write_text_atomic(path, json.dumps(report, indent=1, sort_keys=False) + "\n")
 
 
 def load_report(path: str | os.PathLike[str]) -> dict[str, Any]:

@@ -30,7 +30,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from graspnet_planar.errors import ConfigError, NonFiniteError, OutputError, SourceDataError
+from graspnet_planar.errors import ConfigError, NonFiniteError, SourceDataError
+from graspnet_planar.fileio import write_text_atomic
 from model_zoo.checkpoint import (
     Checkpoint,
     dataset_hash,
@@ -173,16 +174,6 @@ class _CachedViews:
         if index not in self.items:
             self.items[index] = self.dataset[index]
         return self.items[index]
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise OutputError(f"{path}: cannot write ({exc})") from exc
 
 
 def _resume_key(config: ZooConfig) -> str:
@@ -341,7 +332,7 @@ def train(
         log.info("resumed %s at iteration %d", previous, step)
 
     out.mkdir(parents=True, exist_ok=True)
-    _atomic_text(out / CONFIG_NAME, config.to_toml())
+    write_text_atomic(out / CONFIG_NAME, config.to_toml())
     metrics_path = out / METRICS_NAME
     kept = []
     if metrics_path.exists():  # a resumed run: drop what came after its checkpoint
@@ -351,7 +342,7 @@ def train(
                     kept.append(line)
             except json.JSONDecodeError:
                 continue
-    _atomic_text(metrics_path, "".join(f"{line}\n" for line in kept))
+    write_text_atomic(metrics_path, "".join(f"{line}\n" for line in kept))
 
     end = min(t_cfg.max_iters, stop_after) if stop_after is not None else t_cfg.max_iters
     per_epoch = EpochBatchSampler.batches_per_epoch(len(dataset), t_cfg.batch_size)

@@ -29,6 +29,8 @@ from concurrent.futures import Executor, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from graspnet_planar.fileio import write_text_atomic
+
 __all__ = ["main", "score_task"]
 
 _UPLOAD_NAME = "upload.zip"
@@ -102,10 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     task = json.loads(Path(task_path).read_text())
     _apply_limits(int(task.get("memory_limit_mb", 0)))
     message = score_task(task)
-    out = Path(result_path)
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps(message))
-    os.replace(tmp, out)
+    write_text_atomic(result_path, json.dumps(message))
     return 0
 
 
