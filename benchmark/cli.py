@@ -12,6 +12,7 @@ import click
 
 from benchmark.protocol import PROTOCOLS
 from graspnet_planar.errors import GraspnetPlanarError
+from graspnet_planar.sources.graspnet import CAMERAS
 
 __all__ = ["bench", "validate_command"]
 
@@ -32,7 +33,7 @@ _SPLITS = ("test_seen", "test_similar", "test_novel", "test", "custom")
     help="GraspNet-1Billion tree: view ids, camK intrinsics and depth images (graspnetapi-rect widths). "
     "Without it: views 0-255 and the preset intrinsics.",
 )
-@click.option("--camera", type=click.Choice(["realsense", "kinect"]), required=True)
+@click.option("--camera", type=click.Choice(CAMERAS), required=True)
 @click.option(
     "--split",
     type=click.Choice(_SPLITS),
@@ -89,7 +90,7 @@ bench.add_command(validate_command)
 @click.command("score")
 @click.option("--root", type=click.Path(exists=True, file_okay=False, path_type=Path), required=True,
               help="GraspNet-1Billion tree with the ground truth (real or synthetic).")  # fmt: skip
-@click.option("--camera", type=click.Choice(["realsense", "kinect"]), required=True)
+@click.option("--camera", type=click.Choice(CAMERAS), required=True)
 @click.option(
     "--split", type=click.Choice(_SPLITS), default=None, help="test_seen | test_similar | test_novel | test | custom"
 )
@@ -117,7 +118,7 @@ def score_command(root: Path, camera: str, split: str | None, scenes: str | None
     split = split or ("custom" if scenes is not None else "test")
     if split == "custom" and scenes is None:
         raise click.UsageError("--split custom needs --scenes")
-    ids = parse_id_ranges(scenes, what="--scenes") if split == "custom" else scene_ids(split)
+    ids = parse_id_ranges(scenes, what="--scenes") if scenes is not None and split == "custom" else scene_ids(split)
     protocol = PROTOCOLS[protocol_name]
     try:
         with (

@@ -8,6 +8,7 @@ import shutil
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 __all__ = ["run_demo_stage"]
 
@@ -24,7 +25,7 @@ def run_demo_stage(out: str | Path) -> Iterator[str]:
     root, shards = out / "graspnet", out / "shards"
     scenes = [100]  # the demo's test_seen scene
     reports = []
-    entries = [
+    entries: list[tuple[str, dict[str, Any], str]] = [
         ("labels", {}, "GraspNet-Planar labels (upper bound)"),
         ("shuffled", {"shuffle_scores_seed": 0}, "labels, random scores"),
     ]

@@ -5,8 +5,8 @@
 ranking and precision); :func:`evaluate_scene` runs it over a prediction per view. Inputs are never
 modified, and no submission crashes the evaluator (graspnetAPI crashes on an empty one).
 
-Every number comes from :class:`benchmark.protocol.Protocol`; the gripper is
-:class:`~graspnet_planar.gripper.GripperSpec`'s default (graspnetAPI's ``collision_detection``
+Every number comes from :class:`benchmark.protocol.Protocol`, the gripper included (``Protocol.gripper``,
+:class:`~graspnet_planar.gripper.GripperSpec`'s default: graspnetAPI's ``collision_detection``
 constants: height 0.02, finger base 0.02, finger thickness 0.01, palm 0.01).
 
 What graspnetAPI does, step by step, and how we reproduce it
@@ -128,10 +128,12 @@ import numpy as np
 import numpy.typing as npt
 
 from benchmark.protocol import Protocol
+from graspnet_planar.arrays import readonly
 from graspnet_planar.errors import ConfigError, SourceDataError
+from graspnet_planar.geometry.points import table_slab_points, voxel_down_sample
 from graspnet_planar.grasps import Grasps6D
 from graspnet_planar.gripper import GripperSpec
-from graspnet_planar.scoring.collision import PointCollisionChecker, table_slab_points, voxel_down_sample
+from graspnet_planar.scoring.collision import PointCollisionChecker
 from graspnet_planar.scoring.contacts import friction_grid_score
 from graspnet_planar.scoring.sdf import SdfContactFinder
 from graspnet_planar.sources.graspnet import GraspNetDataset
@@ -159,10 +161,6 @@ _MAX_PAIRS = 20_000_000
 #: Grasps per block (in rank order) of the memory-bounded NMS.
 _NMS_BLOCK = 64
 
-
-def _readonly(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
-    a.setflags(write=False)
-    return a
 
 
 # ---------------------------------------------------------------------------------------------
@@ -538,7 +536,7 @@ class SceneGroundTruth:
         model_points, finders = [], []
         for object_id in object_ids.tolist():
             points = voxel_down_sample(dataset.model(object_id).points, protocol.voxel_size)
-            model_points.append(_readonly(points))
+            model_points.append(readonly(points))
             finder = SdfContactFinder(dataset.model_sdf(object_id), block_samples=_SDF_BLOCK)
             # build the SDF's lookup tables now (set-up), not during the first view
             finder.find_contacts(np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]), np.zeros(1))
@@ -563,20 +561,20 @@ class SceneGroundTruth:
                 raise SourceDataError(
                     f"scene {scene} {camera}: view {view} has no camera pose ({len(camera_poses)} poses)"
                 )
-            object_poses[view] = _readonly(np.asarray(ann.poses[: len(object_ids)], dtype=np.float32))
-            table_poses[view] = _readonly(np.linalg.inv(np.matmul(align, camera_poses[view])))
+            object_poses[view] = readonly(np.asarray(ann.poses[: len(object_ids)], dtype=np.float32))
+            table_poses[view] = readonly(np.linalg.inv(np.matmul(align, camera_poses[view])))
         sx, sy, sz = protocol.table_size
         table = table_slab_points(sx, sy, sz, offset=(-sx / 2, -sy / 2, -sz), grid_size=protocol.table_grid)
         return cls(
             scene=int(scene),
             camera=str(camera),
             protocol_name=protocol.name,
-            object_ids=_readonly(object_ids),
+            object_ids=readonly(object_ids),
             model_points=tuple(model_points),
             contact_finders=tuple(finders),
             object_poses=object_poses,
             table_poses=table_poses,
-            table_points=_readonly(table),
+            table_points=readonly(table),
         )
 
     def _posed_models(self, view: int) -> tuple[list[_FloatArray], _FloatArray, _IntArray, Any]:
@@ -719,7 +717,7 @@ def _near_grippers(points: _FloatArray, grasps: Grasps6D, gripper: GripperSpec) 
     """
     keep = np.zeros(points.shape[0], dtype=bool)
     tolerance = 1e-9
-    back = -(gripper.finger_base + gripper.palm_thickness) - tolerance
+    back = gripper.palm_back - tolerance
     for start in range(0, len(grasps), 16):
         part = grasps[start : start + 16]
         front = np.maximum(part.depth, -gripper.finger_base) + tolerance
@@ -739,7 +737,7 @@ def _gripper_reach(grasps: Grasps6D, gripper: GripperSpec) -> _FloatArray:
     along the closing axis and ``height/2`` across, so their farthest point is within the sum.
     """
     reach = (
-        np.maximum(grasps.depth, gripper.finger_base + gripper.palm_thickness)
+        np.maximum(grasps.depth, -gripper.palm_back)
         + grasps.width / 2.0
         + gripper.finger_thickness
         + gripper.finger_height / 2.0
@@ -799,7 +797,6 @@ def evaluate_view(
     protocol: Protocol,
     *,
     stored_dtype: npt.DTypeLike = np.float64,
-    gripper: GripperSpec | None = None,
 ) -> ViewEvaluation:
     """Score one view's predicted grasps as graspnetAPI's ``eval_scene`` scores one annotation.
 
@@ -817,8 +814,6 @@ def evaluate_view(
     stored_dtype : dtype
         The dtype graspnetAPI would read the predictions in (the ``.npy`` dtype): the width
         clip writes ``stored_dtype(max_width)`` (``float32(0.1)`` for float32 dumps).
-    gripper : GripperSpec, optional
-        Gripper of the collision model; default ``GripperSpec()`` (graspnetAPI's).
 
     Returns
     -------
@@ -836,7 +831,7 @@ def evaluate_view(
         raise ConfigError(f"scene {gt.scene} {gt.camera}: no ground truth for view {view} (views: {gt.views})")
     if not isinstance(grasps, Grasps6D):
         raise ConfigError(f"evaluate_view expects Grasps6D, got {type(grasps).__name__}")
-    gripper = gripper or GripperSpec()
+    gripper = protocol.gripper
     if len(grasps) == 0:
         return ViewEvaluation.empty_view(protocol)
 

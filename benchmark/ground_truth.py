@@ -1,7 +1,7 @@
 """Ground truth scored as if it were a prediction: the upper-bound row of a leaderboard.
 
 ``write_label_submission`` turns a shard folder's GraspNet-Planar labels into a ``planar-v1``
-submission (ranked by the label score ``1.1 − μ``); scoring it with ``graspnet-planar-v1`` shows
+submission (ranked by the label score ``label_score(μ)``); scoring it with ``graspnet-planar-v1`` shows
 how far the protocol's own post-processing (width clipping, NMS, the top-10-per-object and top-50
 cuts, the point-model collision check, SDF force closure) keeps perfect labels from 100 %. See
 ``docs/protocol.md`` ("Why ground truth does not score 100 %").

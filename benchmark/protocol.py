@@ -19,6 +19,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from graspnet_planar.errors import ConfigError
+from graspnet_planar.geometry.points import GRASPNET_TABLE_GRID, GRASPNET_TABLE_SIZE
+from graspnet_planar.gripper import GRASPNETAPI_GRASP_DEPTH, GripperSpec
+from graspnet_planar.scoring.collision import GRASPNET_EMPTY_THRESHOLD, GRASPNET_VOXEL_SIZE
+from graspnet_planar.scoring.contacts import GRASPNET_FRICTION_COEFFICIENTS
 
 __all__ = ["GRASPNET_1BILLION_V1", "GRASPNET_PLANAR_V1", "PROTOCOLS", "Protocol", "get_protocol"]
 
@@ -56,22 +60,35 @@ class Protocol:
         Only views whose camera tilt is under this angle are scored (the planar track).
     planar_grasp_depth : float or None
         Grasp depth δ used to turn planar grasps into 6-DoF ones (planar track).
+    gripper : GripperSpec
+        The gripper of the collision model (graspnetAPI's ``collision_detection`` dimensions by
+        default). Part of the protocol, so reports record it and a changed gripper needs a new name.
+
+    Defaults come from their one home: the μ grid from :mod:`graspnet_planar.scoring.contacts`,
+    the point-model numbers from :mod:`graspnet_planar.scoring.collision`, widths and δ from
+    :mod:`graspnet_planar.gripper`.
     """
 
     name: str
-    friction_coefficients: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)
+    friction_coefficients: tuple[float, ...] = GRASPNET_FRICTION_COEFFICIENTS
     top_k: int = 50
     per_object_top: int = 10
-    max_width: float = 0.1
+    max_width: float = GripperSpec.max_width
     nms_translation: float = 0.03
     nms_rotation_deg: float = 30.0
-    voxel_size: float = 0.008
-    empty_threshold: int = 10
+    voxel_size: float = GRASPNET_VOXEL_SIZE
+    empty_threshold: int = GRASPNET_EMPTY_THRESHOLD
     crop_margin: float = 0.05
-    table_size: tuple[float, float, float] = (1.0, 1.0, 0.05)
-    table_grid: float = 0.008
+    table_size: tuple[float, float, float] = GRASPNET_TABLE_SIZE
+    table_grid: float = GRASPNET_TABLE_GRID
     max_view_tilt_deg: float | None = None
     planar_grasp_depth: float | None = None
+    gripper: GripperSpec = GripperSpec()  # noqa: RUF009 - frozen dataclass, safe default
+
+    @property
+    def grasp_depth(self) -> float:
+        """δ for turning rectangles into 6-DoF grasps: the planar track's, else the gripper's."""
+        return self.gripper.grasp_depth if self.planar_grasp_depth is None else self.planar_grasp_depth
 
     def to_dict(self) -> dict[str, Any]:
         """Name and parameters, JSON-able (recorded in every report)."""
@@ -89,7 +106,9 @@ class Protocol:
 
 
 GRASPNET_1BILLION_V1 = Protocol(name="graspnet-1billion-v1")
-GRASPNET_PLANAR_V1 = Protocol(name="graspnet-planar-v1", max_view_tilt_deg=15.0, planar_grasp_depth=0.02)
+GRASPNET_PLANAR_V1 = Protocol(
+    name="graspnet-planar-v1", max_view_tilt_deg=15.0, planar_grasp_depth=GRASPNETAPI_GRASP_DEPTH
+)
 
 #: The protocols by name.
 PROTOCOLS: dict[str, Protocol] = {p.name: p for p in (GRASPNET_1BILLION_V1, GRASPNET_PLANAR_V1)}

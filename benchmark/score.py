@@ -48,12 +48,14 @@ def score_scene(
     out = {}
     with Submission.open(pred) as submission:
         fmt = submission.format
+        if fmt is None:  # validation refuses such a submission before scoring starts
+            raise SubmissionError(f"{pred}: submission.json names no known format")
         for view in scored_views(dataset, scene, camera, protocol):
             rows = submission.load_view(scene, camera, view)
             depth = dataset.depth(scene, camera, view) if fmt == "graspnetapi-rect" else None
             grasps = to_grasps6d(
                 rows, fmt, camera_intrinsics=intrinsics, depth_image=depth,
-                grasp_depth=protocol.planar_grasp_depth or 0.02,
+                grasp_depth=protocol.grasp_depth,
             )  # fmt: skip
             out[view] = evaluate_view(grasps, gt, view, protocol, stored_dtype=rows.dtype).precision
     return out

@@ -45,6 +45,7 @@ from graspnet_planar.conversions import (
 from graspnet_planar.errors import ConfigError, SubmissionError
 from graspnet_planar.geometry.views import camera_tilt_deg
 from graspnet_planar.grasps import ROTATION_TOLERANCE, Grasps6D, PlanarGrasps
+from graspnet_planar.gripper import GRASPNETAPI_GRASP_DEPTH
 from graspnet_planar.ranges import format_id_ranges
 from graspnet_planar.sources.graspnet import CAMERAS, NUM_VIEWS, GraspNetDataset
 
@@ -60,7 +61,6 @@ META_NAME = "submission.json"
 
 _VIEW_NAME = re.compile(r"^scene_(\d{4})/([A-Za-z0-9_-]+)/(\d{4})\.npy$")
 _ZIP_METHODS = (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED, zipfile.ZIP_BZIP2, zipfile.ZIP_LZMA)
-_RECT_GRASP_DEPTH = 0.02  # both rect formats put the grasp point 0.02 m before the fingertips
 
 
 def view_path(scene: int, camera: str, view: int) -> str:
@@ -188,7 +188,7 @@ def _check_rect(c: _Rows, a: npt.NDArray[np.float64], columns: tuple[str, ...]) 
     if len(columns) == 8:  # dgcan-rect: depth_mm is the fingertip depth
         d = a[:, 7] / 1000.0
         known = c.fingertip(ok, d, lambda r: f"depth_mm {a[r, 7]:.4g} (fingertip depth {d[r]:.4g} m)")
-        z, where = d - _RECT_GRASP_DEPTH, "at depth_mm/1000 − 0.02"
+        z, where = d - GRASPNETAPI_GRASP_DEPTH, f"at depth_mm/1000 − {GRASPNETAPI_GRASP_DEPTH}"
     elif c.depth is not None:  # graspnetapi-rect: the grasp point lies on the observed surface
         z = np.where(inside, center_depths_from_image(c.depth, a[:, 0:2], c.camera), 0.0)
         known, where = inside & (z > 0), "at the observed depth under the centre"
@@ -342,7 +342,7 @@ def to_grasps6d(
     *,
     camera_intrinsics: CameraIntrinsics,
     depth_image: npt.ArrayLike | None = None,
-    grasp_depth: float = 0.02,
+    grasp_depth: float = GRASPNETAPI_GRASP_DEPTH,
 ) -> Grasps6D:
     """Turn a validated view into camera-frame 6-DoF grasps through :mod:`graspnet_planar.conversions`.
 
@@ -827,7 +827,7 @@ class SubmissionWriter:
         meta: dict[str, Any] | None = None,
         as_zip: bool | None = None,
         intrinsics: CameraIntrinsics | None = None,
-        grasp_depth: float = 0.02,
+        grasp_depth: float = GRASPNETAPI_GRASP_DEPTH,
         overwrite: bool = False,
     ) -> None:
         self.spec, extra = _spec(format), dict(meta or {})

@@ -247,7 +247,7 @@ def fcl_costs(scene: CollisionScene, grasps: Grasps6D, gripper: GripperSpec) -> 
     """Microseconds per python-fcl operation, on the left fingers of the given grasps."""
     import fcl
 
-    from graspnet_planar.scoring.collision import _quaternions_wxyz
+    from graspnet_planar.geometry.rotations import matrix_to_quaternion
 
     objects, centres = [], []
     for mesh in scene.meshes:
@@ -261,7 +261,7 @@ def fcl_costs(scene: CollisionScene, grasps: Grasps6D, gripper: GripperSpec) -> 
     centre = grasps.translation + np.einsum("nij,nj->ni", grasps.rotation, finger.center)
     nearest = np.argmin(np.linalg.norm(centre[:, None] - np.array(centres)[None], axis=2), axis=1).tolist()
     sides = (2.0 * finger.half_extent).tolist()
-    quats = _quaternions_wxyz(grasps.rotation).tolist()
+    quats = matrix_to_quaternion(grasps.rotation).tolist()
     rows = list(centre)
     box = fcl.Box(1.0, 1.0, 1.0)
     obj = fcl.CollisionObject(box, fcl.Transform())

@@ -8,6 +8,7 @@ import sys
 import click
 
 from graspnet_planar import GraspnetPlanarError, __version__
+from graspnet_planar.sources.graspnet import CAMERAS
 
 #: Entry-point group through which other packages (``benchmark``, ``model_zoo``) add command
 #: groups, so this package never imports them (the dependency runs the other way).
@@ -114,7 +115,7 @@ def demo(out: str, n_grasps: int, seed: int) -> None:
 @click.option(
     "--camera",
     "cameras",
-    type=click.Choice(["realsense", "kinect"]),
+    type=click.Choice(CAMERAS),
     multiple=True,
     help="Cameras to render (repeatable; default both).",
 )
@@ -135,7 +136,7 @@ def synth(out: str, scenes: str, views: int, objects_per_scene: int, num_objects
     config = SynthConfig(
         scenes=tuple(parse_id_ranges(scenes, what="--scenes")), views=views, objects_per_scene=objects_per_scene,
         num_objects=num_objects, label_density=label_density, seed=seed,
-        cameras=tuple(cameras) or ("realsense", "kinect"), models_dir=models_dir, model_scale=model_scale,
+        cameras=tuple(cameras) or CAMERAS, models_dir=models_dir, model_scale=model_scale,
         noise=not no_noise,
     )  # fmt: skip
     n_objects = len(load_objects(config))
@@ -168,7 +169,7 @@ def _print_table(rows: list[dict[str, object]]) -> None:
 
 @main.command()
 @click.argument("root", type=click.Path(exists=True, file_okay=False))
-@click.option("--camera", type=click.Choice(["realsense", "kinect"]), required=True)
+@click.option("--camera", type=click.Choice(CAMERAS), required=True)
 @click.option("--scenes", default="0-99", show_default=True, help="Scene ids, e.g. 0-99 or 0,5,7-9.")
 @click.option("--out", required=True, type=click.Path(file_okay=False), help="Shard folder.")
 @click.option("--config", "config_path", type=click.Path(exists=True, dir_okay=False), help="TOML build config.")
@@ -254,7 +255,7 @@ def verify(shards: str) -> None:
 @click.option("--view", type=int, required=True)
 @click.option(
     "--camera",
-    type=click.Choice(["realsense", "kinect"]),
+    type=click.Choice(CAMERAS),
     default=None,
     help="Which camera's shard (needed when the folder holds both).",
 )
@@ -270,7 +271,7 @@ def show(shards: str, scene: int, view: int, camera: str | None, out_path: str, 
     from graspnet_planar.shards import ShardReader, shard_name
     from graspnet_planar.visualize import draw_planar_grasps
 
-    cameras = [camera] if camera else ["realsense", "kinect"]
+    cameras = [camera] if camera else list(CAMERAS)
     found = [Path(shards) / shard_name(scene, c) for c in cameras if (Path(shards) / shard_name(scene, c)).exists()]
     if not found:
         raise SourceDataError(f"{shards}: no shard for scene {scene} ({', '.join(cameras)})")

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from graspnet_planar.errors import ConfigError
+from graspnet_planar.scoring.contacts import GRASPNET_FRICTION_COEFFICIENTS
 
 __all__ = [
     "GraspSelectionConfig",
@@ -50,7 +51,7 @@ class RescoreConfig:
     #: Also count the volume the palm sweeps on its way in as a collision.
     approach_sweep: bool = False
     #: The μ grid of the new force-closure scores (GraspNet's).
-    friction_coefficients: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)
+    friction_coefficients: tuple[float, ...] = GRASPNET_FRICTION_COEFFICIENTS
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ import numpy.typing as npt
 from graspnet_planar.camera import CameraIntrinsics
 from graspnet_planar.errors import ConversionError, GraspArrayError, NonFiniteError
 from graspnet_planar.grasps import Grasps6D, PlanarGrasps, canonical_angle
-from graspnet_planar.gripper import GripperSpec
+from graspnet_planar.gripper import GRASPNETAPI_GRASP_DEPTH, GripperSpec
 
 __all__ = [
     "GRASPNETAPI_GRASP_DEPTH",
@@ -54,9 +54,6 @@ GRASPNET_ROW_COLUMNS = (
     "tx", "ty", "tz", "object_id",
 )  # fmt: skip
 
-#: The grasp depth both rect formats imply (graspnetAPI's ``to_grasp_group`` and DGCAN's decoder
-#: fix it at 0.02 m). A fact of the file formats, not of a gripper.
-GRASPNETAPI_GRASP_DEPTH = 0.02
 
 #: Largest angle (radians) between a grasp's approach axis and the camera's +z for it to count as
 #: top-down in :func:`planar_from_grasps6d` (~0.06°).

@@ -19,6 +19,7 @@ import numpy as np
 
 from graspnet_planar.conversions import planar_from_grasps6d, top_down_rotation
 from graspnet_planar.grasps import Grasps6D
+from graspnet_planar.scoring.contacts import label_score
 from graspnet_planar.sources.graspnet import GraspNetDataset, ObjectModel
 
 __all__ = ["DEMO_SYNTH", "run_demo"]
@@ -148,7 +149,7 @@ def run_demo(out: str | Path = "demo-output", n_grasps: int = 2000, seed: int = 
     yield f"  force closure, mesh rays vs the dataset's SDF (dex-net march): same μ grid for {agree:.1%}"
 
     good = collision.ok & (mu_mesh > 0)
-    best = grasps[good].replace(friction_coefficient=mu_mesh[good], score=1.1 - mu_mesh[good])
+    best = grasps[good].replace(friction_coefficient=mu_mesh[good], score=label_score(mu_mesh[good]))
     planar = planar_from_grasps6d(best, camera_k)
     order = np.argsort(-planar.score, kind="stable")[:5]
     yield ""

@@ -12,25 +12,27 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, TypeVar
 
 import numpy as np
 import numpy.typing as npt
 
-from graspnet_planar.errors import GraspArrayError, NonFiniteError, RotationError
+from graspnet_planar.errors import GraspArrayError, NonFiniteError
+from graspnet_planar.geometry.rotations import ROTATION_TOLERANCE, check_rotations
 from graspnet_planar.gripper import GripperSpec
 
 __all__ = ["ROTATION_TOLERANCE", "Grasps6D", "PlanarGrasps", "canonical_angle", "check_rotations"]
 
-#: Largest accepted ``max |RᵀR − I|`` of a grasp rotation. float32 storage of a rotation costs
-#: ~1e-7; graspnetAPI's own evaluation crashes beyond 1e-5 ("Illegal grasp axis").
-ROTATION_TOLERANCE = 1e-5
 
 _T = TypeVar("_T", bound="_GraspBatch")
 
 # field spec: (trailing shape, dtype, rule). Rules: "finite", "nonneg" (finite and >= 0), "positive",
 # "friction" (finite or NaN; NaN = not evaluated), "index" (integer).
 _FieldSpec = tuple[tuple[int, ...], type, str]
+
+#: Default of an optional field: construction fills it with its ``_DEFAULTS`` value, so after
+#: ``__post_init__`` every field is an array (typed as one; ``Any`` only so the default type-checks).
+_FILLED: Any = None
 
 
 def canonical_angle(theta: npt.ArrayLike) -> npt.NDArray[np.float64]:
@@ -52,32 +54,6 @@ def canonical_angle(theta: npt.ArrayLike) -> npt.NDArray[np.float64]:
     return np.where(out >= np.pi / 2.0, out - np.pi, out)
 
 
-def check_rotations(rotation: npt.NDArray[np.float64], tolerance: float = ROTATION_TOLERANCE) -> None:
-    """Raise :class:`RotationError` unless every matrix is orthonormal and right-handed.
-
-    Parameters
-    ----------
-    rotation : (n, 3, 3) float
-        Rotation matrices whose columns are the gripper axes.
-    tolerance : float
-        Largest accepted ``max |RᵀR − I|``.
-    """
-    if rotation.shape[0] == 0:
-        return
-    gram = np.einsum("nji,njk->nik", rotation, rotation)
-    deviation = np.abs(gram - np.eye(3)).max(axis=(1, 2))
-    det = np.linalg.det(rotation)
-    bad = np.flatnonzero((deviation > tolerance) | (det <= 0))
-    if bad.size:
-        shown = ", ".join(str(i) for i in bad[:10]) + (" ..." if bad.size > 10 else "")
-        worst = int(bad[np.argmax(deviation[bad])])
-        raise RotationError(
-            f"{bad.size} of {rotation.shape[0]} rotations are not proper orthonormal matrices "
-            f"(rows {shown}; row {worst}: max |RᵀR − I| = {deviation[worst]:.3g}, det = {det[worst]:.6g}; "
-            f"tolerance {tolerance:g})"
-        )
-
-
 @dataclass(frozen=True, eq=False)
 class _GraspBatch:
     """Shared mechanics of the grasp batches: validation, immutability, indexing, concatenation."""
@@ -91,7 +67,7 @@ class _GraspBatch:
             raw = getattr(self, name)
             if raw is None:
                 continue
-            arr = np.array(raw, dtype=dtype, copy=True)
+            arr: npt.NDArray[Any] = np.array(raw, dtype=dtype, copy=True)
             if arr.ndim == len(trailing) and trailing == () and arr.ndim == 0:
                 arr = arr.reshape(1)
             if arr.ndim != 1 + len(trailing) or arr.shape[1:] != trailing:
@@ -245,7 +221,7 @@ class Grasps6D(_GraspBatch):
     height : (n,) float64
         Finger height, metres (defaults to ``GripperSpec().finger_height``).
     score : (n,) float64
-        Ranking score, higher is better (labels: ``1.1 − μ``). Defaults to 0.
+        Ranking score, higher is better (labels: :func:`~graspnet_planar.scoring.contacts.label_score`). Defaults to 0.
     friction_coefficient : (n,) float64
         Smallest friction coefficient μ with force closure; −1 = fails; NaN = not evaluated (default).
     object_id : (n,) int64
@@ -258,12 +234,28 @@ class Grasps6D(_GraspBatch):
     translation: npt.NDArray[np.float64]
     width: npt.NDArray[np.float64]
     depth: npt.NDArray[np.float64]
-    height: npt.NDArray[np.float64] | None = None
-    score: npt.NDArray[np.float64] | None = None
-    friction_coefficient: npt.NDArray[np.float64] | None = None
-    object_id: npt.NDArray[np.int64] | None = None
-    source_index: npt.NDArray[np.int64] | None = None
+    height: npt.NDArray[np.float64] = _FILLED
+    score: npt.NDArray[np.float64] = _FILLED
+    friction_coefficient: npt.NDArray[np.float64] = _FILLED
+    object_id: npt.NDArray[np.int64] = _FILLED
+    source_index: npt.NDArray[np.int64] = _FILLED
     rotation_tolerance: float = field(default=ROTATION_TOLERANCE, repr=False)
+
+    if TYPE_CHECKING:  # the constructor takes anything array-like; the fields are always arrays
+
+        def __init__(
+            self,
+            rotation: npt.ArrayLike,
+            translation: npt.ArrayLike,
+            width: npt.ArrayLike,
+            depth: npt.ArrayLike,
+            height: npt.ArrayLike | None = None,
+            score: npt.ArrayLike | None = None,
+            friction_coefficient: npt.ArrayLike | None = None,
+            object_id: npt.ArrayLike | None = None,
+            source_index: npt.ArrayLike | None = None,
+            rotation_tolerance: float = ROTATION_TOLERANCE,
+        ) -> None: ...
 
     _FIELDS: ClassVar[dict[str, _FieldSpec]] = {
         "rotation": ((3, 3), np.float64, "finite"),
@@ -362,10 +354,26 @@ class PlanarGrasps(_GraspBatch):
     w: npt.NDArray[np.float64]
     h: npt.NDArray[np.float64]
     theta: npt.NDArray[np.float64]
-    score: npt.NDArray[np.float64] | None = None
-    friction_coefficient: npt.NDArray[np.float64] | None = None
-    object_id: npt.NDArray[np.int64] | None = None
-    source_index: npt.NDArray[np.int64] | None = None
+    score: npt.NDArray[np.float64] = _FILLED
+    friction_coefficient: npt.NDArray[np.float64] = _FILLED
+    object_id: npt.NDArray[np.int64] = _FILLED
+    source_index: npt.NDArray[np.int64] = _FILLED
+
+    if TYPE_CHECKING:  # the constructor takes anything array-like; the fields are always arrays
+
+        def __init__(
+            self,
+            u: npt.ArrayLike,
+            v: npt.ArrayLike,
+            d: npt.ArrayLike,
+            w: npt.ArrayLike,
+            h: npt.ArrayLike,
+            theta: npt.ArrayLike,
+            score: npt.ArrayLike | None = None,
+            friction_coefficient: npt.ArrayLike | None = None,
+            object_id: npt.ArrayLike | None = None,
+            source_index: npt.ArrayLike | None = None,
+        ) -> None: ...
 
     _FIELDS: ClassVar[dict[str, _FieldSpec]] = {
         "u": ((), np.float64, "finite"),

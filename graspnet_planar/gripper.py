@@ -22,7 +22,13 @@ import numpy.typing as npt
 
 from graspnet_planar.errors import GraspArrayError
 
-__all__ = ["GripperBoxes", "GripperSpec"]
+__all__ = ["GRASPNETAPI_GRASP_DEPTH", "GripperBoxes", "GripperSpec"]
+
+#: The grasp depth δ (fingertips past the grasp point) that graspnetAPI and DGCAN fix: their rect
+#: formats imply it (graspnetAPI's ``to_grasp_group``, DGCAN's decoder), the planar track turns
+#: rectangles into 6-DoF grasps with it, and it is the default gripper's ``grasp_depth``.
+#: The one home of this number.
+GRASPNETAPI_GRASP_DEPTH = 0.02
 
 
 class GripperBoxes(NamedTuple):
@@ -73,7 +79,7 @@ class GripperSpec:
     palm_thickness: float = 0.01
     max_width: float = 0.1
     approach_sweep: float = 0.05
-    grasp_depth: float = 0.02
+    grasp_depth: float = GRASPNETAPI_GRASP_DEPTH
 
     @classmethod
     def graspnet_baseline_detector(cls) -> GripperSpec:

@@ -39,6 +39,7 @@ from graspnet_planar.geometry.rotations import rigid_inverse
 from graspnet_planar.geometry.views import camera_tilt_deg, fibonacci_views, viewpoint_rotations
 from graspnet_planar.grasps import Grasps6D, PlanarGrasps, canonical_angle
 from graspnet_planar.gripper import GripperSpec
+from graspnet_planar.scoring.contacts import label_score
 from graspnet_planar.sources.graspnet import GraspLabels
 
 __all__ = [
@@ -93,7 +94,7 @@ def source_grasps(
         translation=labels.points[point].astype(np.float64) @ rot.T + object_to_table[:3, 3],
         width=offsets[:, 2],
         depth=offsets[:, 1],
-        score=1.1 - mu.reshape(-1)[flat].astype(np.float64),
+        score=label_score(mu.reshape(-1)[flat]),
         friction_coefficient=mu.reshape(-1)[flat].astype(np.float64),
         object_id=np.full(len(flat), object_id),
         source_index=flat,
@@ -183,7 +184,7 @@ def rescore(grasps: Grasps6D, geometry: SceneGeometry, config: RescoreConfig) ->
                           gripper=geometry.gripper)  # fmt: skip
         mu[sel] = fc.evaluate(grasps[sel], geometry.pose_of[int(object_id)]).score
     keep = mu > 0
-    return grasps[keep].replace(friction_coefficient=mu[keep], score=1.1 - mu[keep])
+    return grasps[keep].replace(friction_coefficient=mu[keep], score=label_score(mu[keep]))
 
 
 # --------------------------------------------------------------------------- stage 5

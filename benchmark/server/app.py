@@ -35,7 +35,6 @@ from __future__ import annotations
 import contextlib
 import datetime
 import logging
-import re
 import secrets
 from collections.abc import AsyncIterator, Callable, Iterator
 from pathlib import Path
@@ -63,6 +62,7 @@ from benchmark.server.errors import (
     TooLarge,
     Unauthorized,
 )
+from benchmark.server.services import PUBLIC_ID_PATTERN
 from benchmark.server.storage import ArtefactStore
 from graspnet_planar.ranges import format_id_ranges
 
@@ -76,7 +76,6 @@ SESSION_COOKIE = "gpp_session"
 #: Cookie holding the CSRF token that every form must repeat.
 CSRF_COOKIE = "gpp_csrf"
 _HERE = Path(__file__).resolve().parent
-_PUBLIC_ID = re.compile(r"^[0-9a-f]{32}$")
 _CSP = (
     "default-src 'none'; style-src 'self'; img-src 'self'; form-action 'self'; frame-ancestors 'none'; base-uri 'none'"
 )
@@ -142,7 +141,7 @@ def _bearer(request: Request) -> str | None:
 
 
 def _check_public_id(public_id: str) -> str:
-    if not _PUBLIC_ID.match(public_id):
+    if not PUBLIC_ID_PATTERN.match(public_id):
         raise NotFound(f"no submission {public_id!r}")
     return public_id
 

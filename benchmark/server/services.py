@@ -98,7 +98,8 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _TEAM_NAME = re.compile(r"^[A-Za-z0-9](?:[A-Za-z0-9 ._-]{0,62}[A-Za-z0-9._-])?$")
-_PUBLIC_ID = re.compile(r"^[0-9a-f]{32}$")
+#: A submission's public id: 32 lowercase hex digits (the one pattern; the app checks ids with it too).
+PUBLIC_ID_PATTERN = re.compile(r"^[0-9a-f]{32}$")
 _SPLIT_ORDER = ("test_seen", "test_similar", "test_novel")
 _SPLIT_TITLES = {"all": "All", "test_seen": "Seen", "test_similar": "Similar", "test_novel": "Novel"}
 _METRICS = ("AP", "AP0.8", "AP0.4")
@@ -533,7 +534,7 @@ def get_submission(session: Session, team: Team | None, public_id: str) -> Submi
     NotFound
         No such id, a malformed one, or another team's submission (indistinguishable on purpose).
     """
-    if not isinstance(public_id, str) or not _PUBLIC_ID.match(public_id):
+    if not isinstance(public_id, str) or not PUBLIC_ID_PATTERN.match(public_id):
         raise NotFound("no such submission")
     sub = session.scalar(select(Submission).where(Submission.public_id == public_id))
     if sub is None or team is None or (sub.team_id != team.id and not team.privileged):

@@ -5,7 +5,21 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["matrix_to_quaternion", "quaternion_to_matrix", "rigid_inverse", "transform_points"]
+from graspnet_planar.errors import GeometryError, RotationError
+
+__all__ = [
+    "ROTATION_TOLERANCE",
+    "check_pose",
+    "check_rotations",
+    "matrix_to_quaternion",
+    "quaternion_to_matrix",
+    "rigid_inverse",
+    "transform_points",
+]
+
+#: Largest accepted ``max |RᵀR − I|`` of a grasp rotation. float32 storage of a rotation costs
+#: ~1e-7; graspnetAPI's own evaluation crashes beyond 1e-5 ("Illegal grasp axis").
+ROTATION_TOLERANCE = 1e-5
 
 
 def quaternion_to_matrix(quaternion: npt.ArrayLike) -> npt.NDArray[np.float64]:
@@ -38,7 +52,10 @@ def quaternion_to_matrix(quaternion: npt.ArrayLike) -> npt.NDArray[np.float64]:
 
 
 def matrix_to_quaternion(matrix: npt.ArrayLike) -> npt.NDArray[np.float64]:
-    """Unit quaternions ``(w, x, y, z)`` with ``w ≥ 0`` from rotation matrices.
+    """Unit quaternions ``(w, x, y, z)`` with ``w ≥ 0`` from rotation matrices (Shepperd's method).
+
+    Vectorised: each matrix takes the branch of its largest of ``trace, r00, r11, r22``, so the
+    square root is never taken of a small number (robust near 180° turns).
 
     Parameters
     ----------
@@ -50,26 +67,35 @@ def matrix_to_quaternion(matrix: npt.ArrayLike) -> npt.NDArray[np.float64]:
     (..., 4) float64
     """
     m = np.asarray(matrix, dtype=np.float64)
-    flat = m.reshape(-1, 3, 3)
-    out = np.empty((flat.shape[0], 4))
-    for i, r in enumerate(flat):
-        # symmetric 4x4 whose top eigenvector is the quaternion (Bar-Itzhack), robust near 180°
-        k = (
-            np.array(
-                [
-                    [r[0, 0] - r[1, 1] - r[2, 2], 0, 0, 0],
-                    [r[0, 1] + r[1, 0], r[1, 1] - r[0, 0] - r[2, 2], 0, 0],
-                    [r[0, 2] + r[2, 0], r[1, 2] + r[2, 1], r[2, 2] - r[0, 0] - r[1, 1], 0],
-                    [r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1], r[0, 0] + r[1, 1] + r[2, 2]],
-                ]
-            )
-            / 3.0
+    r = m.reshape(-1, 3, 3)
+    n = r.shape[0]
+    trace = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
+    choice = np.argmax(np.stack([trace, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], axis=1), axis=1)
+    q = np.empty((n, 4))
+    sel = choice == 0
+    if sel.any():
+        a = r[sel]
+        s = np.sqrt(1.0 + trace[sel]) * 2.0
+        q[sel] = np.stack(
+            [0.25 * s, (a[:, 2, 1] - a[:, 1, 2]) / s, (a[:, 0, 2] - a[:, 2, 0]) / s, (a[:, 1, 0] - a[:, 0, 1]) / s],
+            axis=1,
         )
-        vals, vecs = np.linalg.eigh(k, UPLO="L")
-        x, y, z, w = vecs[:, np.argmax(vals)]
-        q = np.array([w, x, y, z])
-        out[i] = -q if w < 0 else q
-    return out.reshape(*m.shape[:-2], 4)
+    for axis in range(3):
+        sel = choice == axis + 1
+        if not sel.any():
+            continue
+        a = r[sel]
+        i, j, k = axis, (axis + 1) % 3, (axis + 2) % 3
+        s = np.sqrt(1.0 + a[:, i, i] - a[:, j, j] - a[:, k, k]) * 2.0
+        out = np.empty((a.shape[0], 4))
+        out[:, 0] = (a[:, k, j] - a[:, j, k]) / s
+        out[:, 1 + i] = 0.25 * s
+        out[:, 1 + j] = (a[:, j, i] + a[:, i, j]) / s
+        out[:, 1 + k] = (a[:, k, i] + a[:, i, k]) / s
+        q[sel] = out
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 0] < 0] *= -1.0
+    return q.reshape(*m.shape[:-2], 4)
 
 
 def rigid_inverse(transform: npt.ArrayLike) -> npt.NDArray[np.float64]:
@@ -103,3 +129,56 @@ def transform_points(points: npt.ArrayLike, transform: npt.ArrayLike) -> npt.NDA
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     t = np.asarray(transform, dtype=np.float64)
     return p @ t[:3, :3].T + t[:3, 3]
+
+
+def check_rotations(rotation: npt.NDArray[np.float64], tolerance: float = ROTATION_TOLERANCE) -> None:
+    """Raise :class:`RotationError` unless every matrix is orthonormal and right-handed.
+
+    Parameters
+    ----------
+    rotation : (n, 3, 3) float
+        Rotation matrices whose columns are the gripper axes.
+    tolerance : float
+        Largest accepted ``max |RᵀR − I|``.
+    """
+    if rotation.shape[0] == 0:
+        return
+    gram = np.einsum("nji,njk->nik", rotation, rotation)
+    deviation = np.abs(gram - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(rotation)
+    bad = np.flatnonzero((deviation > tolerance) | (det <= 0))
+    if bad.size:
+        shown = ", ".join(str(i) for i in bad[:10]) + (" ..." if bad.size > 10 else "")
+        worst = int(bad[np.argmax(deviation[bad])])
+        raise RotationError(
+            f"{bad.size} of {rotation.shape[0]} rotations are not proper orthonormal matrices "
+            f"(rows {shown}; row {worst}: max |RᵀR − I| = {deviation[worst]:.3g}, det = {det[worst]:.6g}; "
+            f"tolerance {tolerance:g})"
+        )
+
+
+def check_pose(pose: npt.ArrayLike, what: str, *, tolerance: float = 1e-6) -> npt.NDArray[np.float64]:
+    """Validate a rigid 4×4 transform and return it as a read-only float64 array.
+
+    Parameters
+    ----------
+    pose : (4, 4) float
+        Homogeneous rigid transform.
+    what : str
+        Name used in the error message.
+    tolerance : float
+        Largest accepted ``max |RᵀR − I|`` of the rotation.
+    """
+    t = np.array(pose, dtype=np.float64, copy=True)
+    if t.shape != (4, 4):
+        raise GeometryError(f"{what}: pose must be 4x4, got shape {t.shape}")
+    if not np.all(np.isfinite(t)):
+        raise GeometryError(f"{what}: pose holds NaN or infinity")
+    if np.abs(t[3] - (0.0, 0.0, 0.0, 1.0)).max() > 1e-9:
+        raise GeometryError(f"{what}: not a rigid transform (last row must be [0, 0, 0, 1], got {t[3].tolist()})")
+    try:
+        check_rotations(t[None, :3, :3], tolerance)
+    except RotationError as exc:
+        raise GeometryError(f"{what}: not a rigid transform, the rotation is not proper ({exc})") from exc
+    t.setflags(write=False)
+    return t

@@ -36,15 +36,26 @@ import numpy as np
 import numpy.typing as npt
 
 from graspnet_planar.errors import GeometryError, GraspArrayError
+from graspnet_planar.geometry.points import (
+    GRASPNET_TABLE_GRID,
+    GRASPNET_TABLE_SIZE,
+    table_slab_points,
+    voxel_down_sample,
+)
+from graspnet_planar.geometry.rotations import matrix_to_quaternion, transform_points
 from graspnet_planar.grasps import Grasps6D
 from graspnet_planar.gripper import GripperBoxes, GripperSpec
-from graspnet_planar.scoring.scene import CollisionScene, PosedMesh, Table, check_pose
+from graspnet_planar.scoring.scene import CollisionScene, PosedMesh, Table
 
 if TYPE_CHECKING:
     from scipy.spatial import cKDTree
 
 __all__ = [
     "COLLISION_PARTS",
+    "GRASPNET_EMPTY_THRESHOLD",
+    "GRASPNET_TABLE_GRID",
+    "GRASPNET_TABLE_SIZE",
+    "GRASPNET_VOXEL_SIZE",
     "CollisionChecker",
     "CollisionResult",
     "MeshCollisionChecker",
@@ -71,6 +82,14 @@ _CLOSING_PROBES: tuple[tuple[float, float, float], ...] = ((0.7, 0.0, 0.0),)
 
 _BoolArray = npt.NDArray[np.bool_]
 _FloatArray = npt.NDArray[np.float64]
+
+# graspnetAPI's evaluation point model (``eval_utils``): the one home of its numbers (the table
+# slab's are beside table_slab_points in graspnet_planar.geometry.points); the protocols of
+# :mod:`benchmark.protocol` take their defaults from here.
+#: Model points are voxel-downsampled to this size, metres.
+GRASPNET_VOXEL_SIZE = 0.008
+#: A grasp with fewer points between its fingers is empty.
+GRASPNET_EMPTY_THRESHOLD = 10
 
 
 # ---------------------------------------------------------------------------------------------
@@ -165,37 +184,6 @@ def _world_boxes(rotation: _FloatArray, translation: _FloatArray, boxes: Gripper
     center = translation + np.einsum("nij,nj->ni", rotation, boxes.center)
     aabb_half = np.einsum("nij,nj->ni", np.abs(rotation), boxes.half_extent)
     return _WorldBoxes(center, boxes.half_extent, aabb_half)
-
-
-def _quaternions_wxyz(rotation: _FloatArray) -> _FloatArray:
-    """(n, 4) unit quaternions (w, x, y, z) of (n, 3, 3) rotations (Shepperd's method)."""
-    m = rotation
-    n = m.shape[0]
-    trace = m[:, 0, 0] + m[:, 1, 1] + m[:, 2, 2]
-    choice = np.argmax(np.stack([trace, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1), axis=1)
-    q = np.empty((n, 4))
-    sel = choice == 0
-    if sel.any():
-        s = np.sqrt(1.0 + trace[sel]) * 2.0
-        r = m[sel]
-        q[sel] = np.stack(
-            [0.25 * s, (r[:, 2, 1] - r[:, 1, 2]) / s, (r[:, 0, 2] - r[:, 2, 0]) / s, (r[:, 1, 0] - r[:, 0, 1]) / s],
-            axis=1,
-        )
-    for axis in range(3):
-        sel = choice == axis + 1
-        if not sel.any():
-            continue
-        r = m[sel]
-        i, j, k = axis, (axis + 1) % 3, (axis + 2) % 3
-        s = np.sqrt(1.0 + r[:, i, i] - r[:, j, j] - r[:, k, k]) * 2.0
-        out = np.empty((r.shape[0], 4))
-        out[:, 0] = (r[:, k, j] - r[:, j, k]) / s
-        out[:, 1 + i] = 0.25 * s
-        out[:, 1 + j] = (r[:, j, i] + r[:, i, j]) / s
-        out[:, 1 + k] = (r[:, k, i] + r[:, i, k]) / s
-        q[sel] = out
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
 def _boxes_touch_box(
@@ -296,11 +284,6 @@ def _translation_matrix(offset: Sequence[float]) -> _FloatArray:
     out = np.eye(4)
     out[:3, 3] = offset
     return out
-
-
-def _transform_points(points: _FloatArray, pose: _FloatArray) -> _FloatArray:
-    """(m, 3) points moved by a (4, 4) rigid transform."""
-    return points @ pose[:3, :3].T + pose[:3, 3]
 
 
 def _is_closed(faces: npt.NDArray[np.int64]) -> bool:
@@ -453,7 +436,7 @@ class MeshCollisionChecker:
         if self._table is not None:
             for part in parts:
                 collision |= _table_hits(self._table, rotation, part)
-        quaternions = _quaternions_wxyz(rotation)
+        quaternions = matrix_to_quaternion(rotation)
         collision |= self._touches_objects(
             parts, rotation, quaternions, skip=collision, probes=_PART_PROBES, use_obb=True
         )
@@ -571,106 +554,6 @@ class MeshCollisionChecker:
 # graspnetAPI's point model
 
 
-def table_slab_points(
-    length_x: float = 1.0,
-    length_y: float = 1.0,
-    thickness: float = 0.05,
-    *,
-    offset: Sequence[float] = (-0.5, -0.5, -0.05),
-    grid_size: float = 0.008,
-    pose: npt.ArrayLike | None = None,
-) -> _FloatArray:
-    """The table slab of graspnetAPI's evaluation, as a grid of points.
-
-    Reproduces ``graspnetAPI.utils.eval_utils.create_table_points(lx, ly, lz, dx, dy, dz,
-    grid_size)``: along each axis ``int(length / grid_size)`` evenly spaced samples from 0 to
-    ``length`` inclusive (so the spacing is ``length / (count − 1)``, not ``grid_size``), shifted
-    by ``offset``; points ordered y slowest, then x, then z fastest. graspnetAPI's evaluation uses
-    the defaults: 125 × 125 × 6 = 93,750 points covering x, y ∈ [−0.5, 0.5], z ∈ [−0.05, 0].
-
-    Parameters
-    ----------
-    length_x, length_y, thickness : float
-        Slab size along the table frame's x, y, z, metres.
-    offset : (3,) float
-        Position of the slab's minimum corner in the table frame, metres.
-    grid_size : float
-        Nominal grid spacing, metres.
-    pose : (4, 4) float, optional
-        Table frame → scene frame. Without it the points are in the table frame.
-
-    Returns
-    -------
-    (m, 3) float64
-        Slab points, metres.
-    """
-    lengths = (float(length_x), float(length_y), float(thickness))
-    if not all(math.isfinite(v) and v > 0 for v in (*lengths, float(grid_size))):
-        raise GeometryError(f"table slab lengths and grid_size must be positive, got {lengths} and {grid_size!r}")
-    off = np.asarray(offset, dtype=np.float64)
-    if off.shape != (3,) or not np.all(np.isfinite(off)):
-        raise GeometryError(f"table slab offset must be three finite numbers, got {offset!r}")
-    axes = [np.linspace(0.0, length, int(length / grid_size)) for length in lengths]
-    nx, ny, nz = (a.size for a in axes)
-    # index order (y, x, z) with z fastest, as numpy's meshgrid(x, y, z, indexing='xy') lays it out
-    grid = np.empty((ny, nx, nz, 3))
-    grid[..., 0] = axes[0][None, :, None] + off[0]
-    grid[..., 1] = axes[1][:, None, None] + off[1]
-    grid[..., 2] = axes[2][None, None, :] + off[2]
-    points = grid.reshape(-1, 3)
-    if pose is not None:
-        points = _transform_points(points, check_pose(pose, "table slab"))
-    return points
-
-
-def voxel_down_sample(points: npt.ArrayLike, voxel_size: float) -> _FloatArray:
-    """Average the points of each occupied voxel, as open3d's ``PointCloud.voxel_down_sample``.
-
-    The voxel grid starts half a voxel below the points' minimum corner; a point's voxel is
-    ``floor((p − (min − voxel_size / 2)) / voxel_size)`` per axis, and each occupied voxel gives
-    the mean of its points (summed in input order). open3d returns the voxels in hash order; here
-    they are sorted by voxel index (x slowest), so the output is deterministic.
-
-    Parameters
-    ----------
-    points : (m, 3) float
-        Points, metres.
-    voxel_size : float
-        Voxel side, metres, > 0.
-
-    Returns
-    -------
-    (k, 3) float64
-        One point per occupied voxel.
-    """
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise GeometryError(f"points must have shape (m, 3), got {pts.shape}")
-    if not (math.isfinite(voxel_size) and voxel_size > 0):
-        raise GeometryError(f"voxel_size must be positive, got {voxel_size!r}")
-    if pts.shape[0] == 0:
-        return np.zeros((0, 3))
-    if not np.all(np.isfinite(pts)):
-        raise GeometryError("points hold NaN or infinity")
-    origin = pts.min(axis=0) - voxel_size * 0.5
-    index = np.floor((pts - origin) / voxel_size).astype(np.int64)
-    extent = index.max(axis=0) + 1
-    if float(np.prod(extent.astype(np.float64))) < 2.0**62:
-        # one int64 key per voxel, ordered like the index rows (x slowest): np.unique then sorts a
-        # vector instead of rows, ~10× faster on a depth image's 10⁶ points, same voxels and means
-        key = (index[:, 0] * extent[1] + index[:, 1]) * extent[2] + index[:, 2]
-        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    else:  # keys would overflow (a cloud spanning > 2⁶² voxels): sort the index rows
-        _, inverse, counts = np.unique(index, axis=0, return_inverse=True, return_counts=True)
-    return _voxel_means(pts, inverse.reshape(-1), counts)
-
-
-def _voxel_means(pts: _FloatArray, inverse: npt.NDArray[np.intp], counts: npt.NDArray[np.intp]) -> _FloatArray:
-    """Mean of the points of each voxel (points summed in input order)."""
-    sums = np.stack([np.bincount(inverse, weights=pts[:, k], minlength=counts.size) for k in range(3)], axis=1)
-    return sums / counts[:, None]
-
-
 def sample_surface_points(
     mesh: PosedMesh,
     spacing: float,
@@ -759,7 +642,7 @@ class PointCollisionChecker:
         gripper: GripperSpec = GripperSpec(),  # noqa: B008 - frozen dataclass, safe default
         *,
         approach_sweep: bool = False,
-        empty_threshold: int = 10,
+        empty_threshold: int = GRASPNET_EMPTY_THRESHOLD,
         chunk_size: int = 512,
     ) -> None:
         from scipy.spatial import cKDTree
@@ -793,13 +676,13 @@ class PointCollisionChecker:
         cls,
         scene: CollisionScene,
         *,
-        voxel_size: float = 0.008,
+        voxel_size: float = GRASPNET_VOXEL_SIZE,
         table_points: bool = True,
         sample_spacing: float | None = None,
         rng: np.random.Generator | int = 0,
         gripper: GripperSpec = GripperSpec(),  # noqa: B008
         approach_sweep: bool = False,
-        empty_threshold: int = 10,
+        empty_threshold: int = GRASPNET_EMPTY_THRESHOLD,
         chunk_size: int = 512,
     ) -> PointCollisionChecker:
         """A checker on graspnetAPI-style points of a mesh scene.
@@ -835,7 +718,7 @@ class PointCollisionChecker:
         clouds = []
         for mesh in scene.meshes:
             local = voxel_down_sample(sample_surface_points(mesh, spacing, gen), voxel_size)
-            clouds.append(_transform_points(local, mesh.pose))
+            clouds.append(transform_points(local, mesh.pose))
         if table_points and scene.table is not None:
             if scene.table.size is None:
                 slab = table_slab_points(grid_size=voxel_size, pose=scene.table.pose)
@@ -884,7 +767,7 @@ class PointCollisionChecker:
         # bounds of every region in the gripper frame, written as graspnetAPI writes them
         half_height = spec.finger_height / 2.0
         finger_back = -spec.finger_base
-        palm_back = -(spec.finger_base + spec.palm_thickness)
+        palm_back = spec.palm_back
         sweep_back = palm_back - spec.approach_sweep
         inner_y = width / 2.0
         outer_y = width / 2.0 + spec.finger_thickness

@@ -28,23 +28,44 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from graspnet_planar.arrays import readonly
 from graspnet_planar.errors import GraspArrayError
 
 __all__ = [
     "GRASPNET_FRICTION_COEFFICIENTS",
+    "LABEL_SCORE_OFFSET",
     "JawContacts",
     "critical_friction",
     "friction_cone_angles",
     "friction_grid_score",
+    "label_score",
 ]
 
-#: The friction coefficients of the GraspNet-1Billion evaluation (``eval_grasp``'s ``fc_list``).
+#: The friction coefficients of the GraspNet-1Billion evaluation (``eval_grasp``'s ``fc_list``) and
+#: of its labels: the one home of this grid (labels, re-scoring and the protocols all take it from here).
 GRASPNET_FRICTION_COEFFICIENTS: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)
 
+#: graspnetAPI's label score is ``LABEL_SCORE_OFFSET − μ`` (0.9 at μ = 0.2 … −0.1 at μ = 1.2).
+LABEL_SCORE_OFFSET = 1.1
 
-def _readonly(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
-    a.setflags(write=False)
-    return a
+
+def label_score(friction_coefficient: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """The ranking score GraspNet labels carry for a friction coefficient: ``1.1 − μ``.
+
+    The one home of the rule (graspnetAPI's ``score = 1.1 - friction_coef``): label loaders,
+    the label pipeline and the synthetic labels all call it.
+
+    Parameters
+    ----------
+    friction_coefficient : (n,) float
+        μ of each grasp (lower is better).
+
+    Returns
+    -------
+    (n,) float64
+    """
+    return LABEL_SCORE_OFFSET - np.asarray(friction_coefficient, dtype=np.float64)
+
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,9 +107,9 @@ class JawContacts:
         for name, arr in (("points", points), ("normals", normals)):
             if arr.shape != (n, 2, 3):
                 raise GraspArrayError(f"JawContacts.{name} must have shape ({n}, 2, 3), got {arr.shape}")
-        object.__setattr__(self, "found", _readonly(found))
-        object.__setattr__(self, "points", _readonly(points))
-        object.__setattr__(self, "normals", _readonly(normals))
+        object.__setattr__(self, "found", readonly(found))
+        object.__setattr__(self, "points", readonly(points))
+        object.__setattr__(self, "normals", readonly(normals))
 
     @classmethod
     def empty(cls) -> JawContacts:
@@ -190,7 +211,7 @@ def friction_grid_score(
     contacts : JawContacts
         n grasps.
     friction_coefficients : sequence of float
-        Candidate coefficients (any order); default ``(0.2, 0.4, 0.6, 0.8, 1.0, 1.2)``.
+        Candidate coefficients (any order); default :data:`GRASPNET_FRICTION_COEFFICIENTS`.
 
     Returns
     -------

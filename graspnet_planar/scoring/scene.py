@@ -12,37 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from graspnet_planar.errors import GeometryError, RotationError
-from graspnet_planar.grasps import check_rotations
+from graspnet_planar.errors import GeometryError
+from graspnet_planar.geometry.rotations import check_pose
 
 __all__ = ["CollisionScene", "PosedMesh", "Table", "check_pose"]
-
-
-def check_pose(pose: npt.ArrayLike, what: str, *, tolerance: float = 1e-6) -> npt.NDArray[np.float64]:
-    """Validate a rigid 4×4 transform and return it as a read-only float64 array.
-
-    Parameters
-    ----------
-    pose : (4, 4) float
-        Homogeneous rigid transform.
-    what : str
-        Name used in the error message.
-    tolerance : float
-        Largest accepted ``max |RᵀR − I|`` of the rotation.
-    """
-    t = np.array(pose, dtype=np.float64, copy=True)
-    if t.shape != (4, 4):
-        raise GeometryError(f"{what}: pose must be 4x4, got shape {t.shape}")
-    if not np.all(np.isfinite(t)):
-        raise GeometryError(f"{what}: pose holds NaN or infinity")
-    if np.abs(t[3] - (0.0, 0.0, 0.0, 1.0)).max() > 1e-9:
-        raise GeometryError(f"{what}: not a rigid transform (last row must be [0, 0, 0, 1], got {t[3].tolist()})")
-    try:
-        check_rotations(t[None, :3, :3], tolerance)
-    except RotationError as exc:
-        raise GeometryError(f"{what}: not a rigid transform, the rotation is not proper ({exc})") from exc
-    t.setflags(write=False)
-    return t
 
 
 @dataclass(frozen=True, eq=False)

@@ -90,6 +90,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from graspnet_planar.arrays import readonly
 from graspnet_planar.errors import GeometryError, GraspArrayError, NonFiniteError, SourceDataError
 from graspnet_planar.scoring.contacts import JawContacts
 
@@ -152,10 +153,6 @@ def _in_box(g: npt.NDArray[np.float64], lo: Any, hi: Any, *, closed_low: bool) -
     return inside
 
 
-def _readonly(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
-    a.setflags(write=False)
-    return a
-
 
 def _f32(a: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     """Round through float32, as autolab_core's point clouds do."""
@@ -217,8 +214,8 @@ class SignedDistanceField:
                 f"SDF has no node in the surface band |value| < {threshold:.6g} m "
                 f"(values range {values.min():.6g} .. {values.max():.6g} m)"
             )
-        object.__setattr__(self, "values", _readonly(values))
-        object.__setattr__(self, "origin", _readonly(origin))
+        object.__setattr__(self, "values", readonly(values))
+        object.__setattr__(self, "origin", readonly(origin))
         object.__setattr__(self, "resolution", resolution)
         object.__setattr__(self, "_cache", {})
 

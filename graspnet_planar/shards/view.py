@@ -95,7 +95,7 @@ def png_header(data: bytes) -> tuple[int, int, int, int]:
     return width, height, bit_depth, color_type
 
 
-def _readonly(array: npt.ArrayLike, dtype: type, shape: tuple[int, ...], what: str) -> npt.NDArray[Any]:
+def _checked_array(array: npt.ArrayLike, dtype: type, shape: tuple[int, ...], what: str) -> npt.NDArray[Any]:
     arr: npt.NDArray[Any] = np.array(array, dtype=dtype, copy=True)
     if arr.size == 0 and shape[0] == -1:
         arr = arr.reshape((0, *shape[1:]))
@@ -178,9 +178,9 @@ class ShardView:
                 raise SourceDataError(
                     f"{self._where()}: {name} is {width}x{height} but the intrinsics say {size[0]}x{size[1]}"
                 )
-        object.__setattr__(self, "camera_pose", _readonly(self.camera_pose, np.float64, (4, 4), "camera_pose"))
-        object.__setattr__(self, "object_ids", _readonly(self.object_ids, np.int64, (-1,), "object_ids"))
-        poses = _readonly(self.object_poses, np.float64, (-1, 4, 4), "object_poses")
+        object.__setattr__(self, "camera_pose", _checked_array(self.camera_pose, np.float64, (4, 4), "camera_pose"))
+        object.__setattr__(self, "object_ids", _checked_array(self.object_ids, np.int64, (-1,), "object_ids"))
+        poses = _checked_array(self.object_poses, np.float64, (-1, 4, 4), "object_poses")
         object.__setattr__(self, "object_poses", poses)
         if poses.shape[0] != self.object_ids.shape[0]:
             raise GeometryError(

@@ -29,6 +29,7 @@ from graspnet_planar.geometry.rotations import matrix_to_quaternion, quaternion_
 from graspnet_planar.geometry.views import GRASP_GRID_SHAPE, fibonacci_views, viewpoint_rotations
 from graspnet_planar.grasps import Grasps6D
 from graspnet_planar.gripper import GripperSpec
+from graspnet_planar.scoring.contacts import label_score
 
 __all__ = [
     "CAMERAS",
@@ -394,7 +395,7 @@ def label_grasps(
     Equivalent to one object of graspnetAPI's ``loadGrasp(format='6d')``: keep slots with
     ``0 < μ ≤ friction_threshold`` and not in scene collision (the object self-collision array is
     *not* used, as in graspnetAPI); grasp point = the label point; rotation =
-    ``R_obj · viewpoint(−view, angle)``; score = ``1.1 − μ``; height = the gripper's finger height.
+    ``R_obj · viewpoint(−view, angle)``; score = ``label_score(μ)``; height = the gripper's finger height.
     ``source_index`` is the flat index of the slot in the ``(n, 300, 12, 4)`` grid.
 
     Parameters
@@ -430,7 +431,7 @@ def label_grasps(
         width=offsets[:, 2],
         depth=offsets[:, 1],
         height=np.full(len(flat), (gripper or GripperSpec()).finger_height),
-        score=1.1 - mu_kept,
+        score=label_score(mu_kept),
         friction_coefficient=mu_kept,
         object_id=np.full(len(flat), object_id),
         source_index=flat,

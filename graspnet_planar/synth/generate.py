@@ -198,9 +198,9 @@ def generate_dataset(
             summary["positive_slots"] = int(summary["positive_slots"]) + res[2]  # type: ignore[call-overload]
             if on_object:
                 on_object(res)
-        futures = [pool.submit(_scene_job, str(root), s, objects, config) for s in config.scenes]
-        for fut in as_completed(futures):
-            scene, views = fut.result()
+        scene_futures = [pool.submit(_scene_job, str(root), s, objects, config) for s in config.scenes]
+        for scene_future in as_completed(scene_futures):
+            scene, views = scene_future.result()
             summary["scenes"] = int(summary["scenes"]) + 1  # type: ignore[call-overload]
             summary["views"] = int(summary["views"]) + views  # type: ignore[call-overload]
             if on_scene:

@@ -37,6 +37,7 @@ from graspnet_planar.geometry.views import (
 )
 from graspnet_planar.grasps import Grasps6D
 from graspnet_planar.gripper import GripperSpec
+from graspnet_planar.scoring.contacts import GRASPNET_FRICTION_COEFFICIENTS
 from graspnet_planar.sources.graspnet import GraspLabels
 from graspnet_planar.synth.objects import SynthObject
 
@@ -65,7 +66,7 @@ class LabelConfig:
 
     density: str = "small"
     width_margin: float = 0.005
-    friction_coefficients: tuple[float, ...] = (0.2, 0.4, 0.6, 0.8, 1.0, 1.2)
+    friction_coefficients: tuple[float, ...] = GRASPNET_FRICTION_COEFFICIENTS
     points_per_chunk: int = 24
 
     def __post_init__(self) -> None:

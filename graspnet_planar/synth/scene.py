@@ -85,12 +85,13 @@ def meshes_overlap(
         return True
     for inner, inner_pose, outer, outer_pose in ((a, pose_a, b, pose_b), (b, pose_b, a, pose_a)):
         scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(
-            o3d.core.Tensor(np.ascontiguousarray(outer.vertices, dtype=np.float32)),
-            o3d.core.Tensor(np.ascontiguousarray(outer.faces, dtype=np.uint32)),
+        scene.add_triangles(  # open3d's stubs miss Tensor(ndarray); it takes one at run time
+            o3d.core.Tensor(np.ascontiguousarray(outer.vertices, dtype=np.float32)),  # type: ignore[call-overload]
+            o3d.core.Tensor(np.ascontiguousarray(outer.faces, dtype=np.uint32)),  # type: ignore[call-overload]
         )
         probe = (rigid_inverse(outer_pose) @ inner_pose)[:3] @ np.append(inner.vertices[0], 1.0)
-        if scene.compute_occupancy(o3d.core.Tensor(probe[None].astype(np.float32))).numpy()[0] > 0.5:
+        occupancy = scene.compute_occupancy(o3d.core.Tensor(probe[None].astype(np.float32)))  # type: ignore[call-overload]
+        if occupancy.numpy()[0] > 0.5:
             return True
     return False
 

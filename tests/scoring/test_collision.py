@@ -450,12 +450,12 @@ def test_both_backends_are_collision_checkers(box_scene):
 
 
 def test_quaternions_match_fcl(rng):
-    from graspnet_planar.scoring.collision import _quaternions_wxyz
+    from graspnet_planar.geometry.rotations import matrix_to_quaternion
 
     rotations = random_rotations(rng, 200)
     # include the branches of Shepperd's method: near-identity and half-turns about each axis
     rotations[:4] = [np.eye(3), np.diag([1.0, -1, -1]), np.diag([-1.0, 1, -1]), np.diag([-1.0, -1, 1])]
-    quats = _quaternions_wxyz(rotations)
+    quats = matrix_to_quaternion(rotations)
     obj = fcl.CollisionObject(fcl.Box(1, 1, 1), fcl.Transform())
     for r, q in zip(rotations, quats, strict=True):
         obj.setQuatRotation(q.tolist())

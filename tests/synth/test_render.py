@@ -7,13 +7,13 @@ import pytest
 import trimesh
 
 from graspnet_planar import CameraIntrinsics, ConfigError, GeometryError
+from graspnet_planar.synth.noise import _stereo_occluded
 from graspnet_planar.synth.render import (
     RenderedView,
     RenderObject,
     SensorNoise,
     _corner_normals,
     _face_normals,
-    _stereo_occluded,
     render_view,
     wood_texture,
 )
