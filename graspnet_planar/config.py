@@ -8,16 +8,15 @@ hash are recorded in every output, so a shard says exactly how it was made.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import hashlib
 import json
 import os
-import tomllib
 from dataclasses import dataclass, field
 from typing import Any
 
 from graspnet_planar.errors import ConfigError
 from graspnet_planar.scoring.contacts import GRASPNET_FRICTION_COEFFICIENTS
+from graspnet_planar.tomlconfig import coerce_value, key_hint, parse_override, read_toml
 
 __all__ = [
     "GraspSelectionConfig",
@@ -95,22 +94,6 @@ def _keys() -> list[str]:
     return [f"{section}.{f.name}" for section, cls in _SECTIONS.items() for f in dataclasses.fields(cls)]
 
 
-def _coerce(value: Any, default: Any, key: str) -> Any:
-    if isinstance(default, bool):
-        if isinstance(value, bool):
-            return value
-        raise ConfigError(f"{key}: expected true or false, got {value!r}")
-    if isinstance(default, float):
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
-        raise ConfigError(f"{key}: expected a number, got {value!r}")
-    if isinstance(default, tuple):
-        if isinstance(value, (list, tuple)) and all(isinstance(v, (int, float)) for v in value):
-            return tuple(float(v) for v in value)
-        raise ConfigError(f"{key}: expected a list of numbers, got {value!r}")
-    return value
-
-
 def _check(cfg: PipelineConfig) -> None:
     problems = []
     if not 0 < cfg.views.max_tilt_deg <= 90:
@@ -132,12 +115,10 @@ def _check(cfg: PipelineConfig) -> None:
 def _apply(cfg: PipelineConfig, key: str, value: Any, source: str) -> PipelineConfig:
     known = _keys()
     if key not in known:
-        close = difflib.get_close_matches(key, known, n=1, cutoff=0.5)
-        hint = f"; did you mean {close[0]!r}?" if close else f"; known keys: {', '.join(known)}"
-        raise ConfigError(f"{source}: unknown config key {key!r}{hint}")
+        raise ConfigError(f"{source}: unknown config key {key!r}{key_hint(key, known)}")
     section, name = key.split(".", 1)
     sub = getattr(cfg, section)
-    new_value = _coerce(value, getattr(sub, name), key)
+    new_value = coerce_value(value, getattr(sub, name), key)
     return dataclasses.replace(cfg, **{section: dataclasses.replace(sub, **{name: new_value})})
 
 
@@ -153,13 +134,7 @@ def load_config(
     """
     cfg = PipelineConfig()
     if path is not None:
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: config file not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: invalid TOML ({exc})") from exc
+        data = read_toml(path)
         for section, values in data.items():
             if not isinstance(values, dict):
                 cfg = _apply(cfg, section, values, str(path))
@@ -167,14 +142,8 @@ def load_config(
             for name, value in values.items():
                 cfg = _apply(cfg, f"{section}.{name}", value, str(path))
     for item in overrides:
-        key, sep, raw = item.partition("=")
-        if not sep:
-            raise ConfigError(f"--set {item!r}: expected key=value")
-        try:
-            value = tomllib.loads(f"v = {raw}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw
-        cfg = _apply(cfg, key.strip(), value, f"--set {item}")
+        key, value = parse_override(item, example="refine.enabled=true")
+        cfg = _apply(cfg, key, value, f"--set {item}")
     _check(cfg)
     return cfg
 

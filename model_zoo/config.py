@@ -8,8 +8,9 @@ the one thing it ablates. Unknown keys are rejected with a did-you-mean, the mod
 checked against its builder's signature, and :func:`recipe_hash` identifies the resolved recipe in
 every checkpoint (``docs/zoo.md``).
 
-The parsing of override values (TOML syntax, bare words as strings) and the hash
-(:func:`graspnet_planar.config.config_hash`) are the label pipeline's, reused.
+Reading files, override values (TOML syntax, bare words as strings), the did-you-mean and the
+type coercion are :mod:`graspnet_planar.tomlconfig`'s, shared with the label pipeline and the
+server config; the hash is the pipeline's (:func:`graspnet_planar.config.config_hash`).
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ import dataclasses
 import difflib
 import json
 import os
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +27,7 @@ from typing import Any
 from graspnet_planar.config import config_hash
 from graspnet_planar.errors import ConfigError
 from graspnet_planar.ranges import parse_id_ranges
+from graspnet_planar.tomlconfig import coerce_value, key_hint, parse_override, read_toml
 
 __all__ = [
     "CONFIG_DIR",
@@ -250,18 +251,6 @@ def resolve_config_path(spec: str | os.PathLike[str], *, relative_to: Path | Non
     raise ConfigError(f"{spec}: no such config file or packaged recipe{hint}")
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: config file not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML ({exc})") from exc
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the config ({exc})") from exc
-
-
 def _merge(base: dict[str, Any], child: dict[str, Any]) -> dict[str, Any]:
     """``child`` over ``base``; a ``[model]`` naming another model does not inherit the base's options."""
     out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in base.items()}
@@ -285,7 +274,7 @@ def _load_file(path: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]:
     if resolved in chain:
         loop = " -> ".join(str(p) for p in (*chain, resolved))
         raise ConfigError(f"{path}: 'extends' loops back on itself ({loop})")
-    data = _read_toml(path)
+    data = read_toml(path)
     parent = data.pop("extends", None)
     if parent is None:
         return data
@@ -307,44 +296,8 @@ def _known_keys(model_keys: Sequence[str]) -> list[str]:
 
 
 def _suggest(key: str, known: Sequence[str], source: str) -> ConfigError:
-    close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
-    if not close:  # "lr" for "train.lr": match the last part too
-        by_name = {k.rpartition(".")[2]: k for k in known}
-        close = [by_name[c] for c in difflib.get_close_matches(key.rpartition(".")[2], list(by_name), n=1, cutoff=0.8)]
-    hint = f"; did you mean {close[0]!r}?" if close else ""
+    hint = key_hint(key, known, cutoff=0.6, match_last_part=True, list_known=False)
     return ConfigError(f"{source}: unknown config key {key!r}{hint}")
-
-
-def coerce_value(value: Any, default: Any, key: str) -> Any:
-    """``value`` as the type of ``default`` (int → float, list → tuple), or a :class:`ConfigError`."""
-    if default is None:  # no default, or None: any TOML value (the builder checks it)
-        return value
-    if isinstance(default, bool):
-        if isinstance(value, bool):
-            return value
-        raise ConfigError(f"{key}: expected true or false, got {value!r}")
-    if isinstance(default, int):
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-        raise ConfigError(f"{key}: expected an integer, got {value!r}")
-    if isinstance(default, float):
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
-        raise ConfigError(f"{key}: expected a number, got {value!r}")
-    if isinstance(default, str):
-        if isinstance(value, str):
-            return value
-        raise ConfigError(f"{key}: expected a string, got {value!r}")
-    if isinstance(default, tuple):
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key}: expected a list, got {value!r}")
-        kinds = {type(v) for v in default}
-        if kinds and kinds <= {int, float} and not all(isinstance(v, (int, float)) for v in value):
-            raise ConfigError(f"{key}: expected a list of numbers, got {value!r}")
-        if kinds == {float}:
-            return tuple(float(v) for v in value)
-        return tuple(value)
-    return value
 
 
 def _check(cfg: ZooConfig) -> None:
@@ -392,17 +345,6 @@ def _check(cfg: ZooConfig) -> None:
     if problems:
         raise ConfigError(f"{cfg.name}: " + "; ".join(problems))
     parse_id_ranges(d.train_scenes, what="data.train_scenes")
-
-
-def _parse_override(item: str) -> tuple[str, Any]:
-    key, sep, raw = item.partition("=")
-    if not sep or not key.strip():
-        raise ConfigError(f"--set {item!r}: expected key=value (e.g. train.lr=0.001)")
-    try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw  # a bare word: a string
-    return key.strip(), value
 
 
 def load_zoo_config(
@@ -461,7 +403,7 @@ def _build(data: dict[str, Any], name: str, source: str, overrides: Sequence[str
             flat += [(f"{key}.{k}", v, source) for k, v in value.items()]
         else:
             flat.append((key, value, source))
-    flat += [(*_parse_override(item), f"--set {item}") for item in overrides]
+    flat += [(*parse_override(item, example="train.lr=0.001"), f"--set {item}") for item in overrides]
 
     model_name = ModelConfig().name
     for key, value, src in flat:

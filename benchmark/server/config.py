@@ -32,7 +32,6 @@ import datetime
 import difflib
 import os
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,6 +40,7 @@ from benchmark.protocol import PROTOCOLS, Protocol, get_protocol
 from benchmark.submission import LIMITS
 from graspnet_planar.errors import ConfigError
 from graspnet_planar.sources.graspnet import CAMERAS, SPLITS
+from graspnet_planar.tomlconfig import key_hint, read_toml
 
 __all__ = ["CONFIG_SCHEMA", "PhaseConfig", "QueueConfig", "ServerConfig", "derived_evaluator_version"]
 
@@ -210,13 +210,7 @@ class ServerConfig:
             did-you-mean), wrong types, values out of range; the message names the file and key.
         """
         path = Path(path)
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: benchmark config not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: invalid TOML ({exc})") from exc
+        data = read_toml(path, "benchmark config")
         return cls.from_dict(data, base_dir=path.resolve().parent, source=str(path))
 
     @classmethod
@@ -250,10 +244,8 @@ class _Parser:
     def keys(self, table: dict[str, Any], known: tuple[str, ...], where: str) -> None:
         for key in table:
             if key not in known:
-                close = difflib.get_close_matches(key, known, n=1, cutoff=0.5)
-                hint = f"; did you mean {close[0]!r}?" if close else f"; known keys: {', '.join(known)}"
                 name = f"{where}.{key}" if where else key
-                raise ConfigError(f"{self.source}: unknown key {name!r}{hint}")
+                raise ConfigError(f"{self.source}: unknown key {name!r}{key_hint(key, known)}")
 
     def table(self, data: dict[str, Any], key: str) -> dict[str, Any]:
         value = data.get(key, {})
