@@ -33,10 +33,10 @@ from graspnet_planar.camera import CameraIntrinsics
 from graspnet_planar.conversions import (
     GRASPNET_ROW_COLUMNS,
     center_depths_from_image,
+    grasps6d_from_dgcan_rects,
+    grasps6d_from_graspnetapi_rects,
     grasps6d_from_rows,
     grasps6d_to_rows,
-    planar_from_dgcan_rects,
-    planar_from_graspnetapi_rects,
     planar_from_grasps6d,
     planar_to_dgcan_rects,
     planar_to_graspnetapi_rects,
@@ -294,7 +294,7 @@ FORMATS: dict[str, FormatSpec] = {
             "dgcan-rect", (*_RECT, "depth_mm"),
             "DGCAN rect: centre = grasp point (px), jaw end (px), height (px), depth_mm = fingertip depth (mm)",
             False,
-            lambda a, k, depth, delta: planar_to_grasps6d(planar_from_dgcan_rects(a, k), k, grasp_depth=delta),
+            lambda a, k, depth, delta: grasps6d_from_dgcan_rects(a, k),
             lambda g, k, delta: planar_to_dgcan_rects(_planar(g, k), k),
             _check_rect,
         ),
@@ -302,8 +302,7 @@ FORMATS: dict[str, FormatSpec] = {
             "graspnetapi-rect", _RECT,
             "graspnetAPI RectGraspGroup: no depth; the centre is back-projected at the depth image's reading",
             True,
-            lambda a, k, depth, delta: planar_to_grasps6d(
-                planar_from_graspnetapi_rects(a, k, depth_image=_depth(depth)), k, grasp_depth=delta),
+            lambda a, k, depth, delta: grasps6d_from_graspnetapi_rects(a, k, depth_image=_depth(depth)),
             lambda g, k, delta: planar_to_graspnetapi_rects(_planar(g, k), k)[0],
             _check_rect,
         ),
@@ -346,8 +345,9 @@ def to_grasps6d(
 ) -> Grasps6D:
     """Turn a validated view into camera-frame 6-DoF grasps through :mod:`graspnet_planar.conversions`.
 
-    planar-v1 → ``planar_to_grasps6d``; dgcan-rect, graspnetapi-rect → ``planar_from_*_rects`` →
-    ``planar_to_grasps6d``; graspnet-6dof → ``grasps6d_from_rows``. The input is never modified.
+    planar-v1 → ``planar_to_grasps6d``; dgcan-rect, graspnetapi-rect → ``grasps6d_from_*_rects``
+    (graspnetAPI's own ``to_grasp_group``: the closing axis points to the open point, δ is the
+    formats' 0.02 m); graspnet-6dof → ``grasps6d_from_rows``. The input is never modified.
 
     Parameters
     ----------
@@ -358,7 +358,8 @@ def to_grasps6d(
     depth_image : (H, W) array, optional
         Raw depth (``camera_intrinsics.depth_scale`` units per metre); graspnetapi-rect needs it.
     grasp_depth : float
-        δ of the planar → 6-DoF step, metres (unused by graspnet-6dof).
+        δ of the planar → 6-DoF step, metres (planar-v1 only: the rect formats fix δ at 0.02 m
+        and graspnet-6dof rows carry their own).
 
     Returns
     -------

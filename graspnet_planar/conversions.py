@@ -36,6 +36,8 @@ __all__ = [
     "GRASPNET_ROW_COLUMNS",
     "TOP_DOWN_TOLERANCE",
     "center_depths_from_image",
+    "grasps6d_from_dgcan_rects",
+    "grasps6d_from_graspnetapi_rects",
     "grasps6d_from_rows",
     "grasps6d_to_rows",
     "planar_from_dgcan_rects",
@@ -330,11 +332,16 @@ def rects_to_grasps6d(
 
 
 def _grasps6d_to_rects(grasps: Grasps6D, camera: CameraIntrinsics) -> tuple[npt.NDArray[np.float64], ...]:
-    """Inverse of :func:`rects_to_grasps6d` for top-down grasps: (centre, open, height_px, point depth)."""
+    """Inverse of :func:`rects_to_grasps6d` for top-down grasps: (centre, open, height_px, point depth).
+
+    The open point lies along ``+closing_axis``, so the reader gives back the same closing axis.
+    (graspnetAPI's own ``GraspGroup.to_rect_grasp_group`` puts it along ``−y``: its 6-DoF → rect →
+    6-DoF path turns every grasp by 180° about the approach axis.)
+    """
     t = grasps.translation
     z = t[:, 2]
     center = camera.project(t)
-    open_point = camera.project(t - (grasps.width / 2.0)[:, None] * grasps.closing_axis)
+    open_point = camera.project(t + (grasps.width / 2.0)[:, None] * grasps.closing_axis)
     unit = open_point - center
     unit = unit / np.linalg.norm(unit, axis=1, keepdims=True) if len(grasps) else unit
     r = _ccw(unit)
@@ -380,6 +387,36 @@ def center_depths_from_image(
     return out
 
 
+def grasps6d_from_graspnetapi_rects(
+    rects: npt.ArrayLike,
+    camera: CameraIntrinsics,
+    *,
+    depth_image: npt.ArrayLike | None = None,
+    center_depth: npt.ArrayLike | None = None,
+) -> Grasps6D:
+    """graspnetAPI 7-column rects as the 6-DoF grasps graspnetAPI's ``to_grasp_group`` makes of them.
+
+    The closing axis points from the centre to the open point, as graspnetAPI's does (a planar
+    grasp is symmetric under θ + π, a 6-DoF grasp under graspnetAPI's NMS and ranking is not: score
+    rect submissions through this, never through a canonical :class:`PlanarGrasps`). Depth as in
+    :func:`planar_from_graspnetapi_rects`.
+    """
+    a = _rows(rects, 7, "graspnetAPI rects")
+    if (depth_image is None) == (center_depth is None):
+        raise ConversionError("give exactly one of depth_image (raw units) or center_depth (metres)")
+    z = (
+        center_depths_from_image(depth_image, a[:, 0:2], camera)
+        if depth_image is not None
+        else np.asarray(center_depth, dtype=np.float64).reshape(-1)
+    )
+    if z.shape[0] != a.shape[0]:
+        raise GraspArrayError(f"center_depth has {z.shape[0]} values for {a.shape[0]} rects")
+    return rects_to_grasps6d(
+        a[:, 0:2], a[:, 2:4], a[:, 4], z, camera,
+        score=a[:, 5], object_id=_integral_ids(a[:, 6], "graspnetAPI rects"),
+    )  # fmt: skip
+
+
 def planar_from_graspnetapi_rects(
     rects: npt.ArrayLike,
     camera: CameraIntrinsics,
@@ -394,20 +431,7 @@ def planar_from_graspnetapi_rects(
     ``center_depth`` (metres), becomes the grasp point, and the grasp depth is 0.02 m — so
     ``d = D + 0.02``. Rows without depth are dropped; ``source_index`` is the input row.
     """
-    a = _rows(rects, 7, "graspnetAPI rects")
-    if (depth_image is None) == (center_depth is None):
-        raise ConversionError("give exactly one of depth_image (raw units) or center_depth (metres)")
-    z = (
-        center_depths_from_image(depth_image, a[:, 0:2], camera)
-        if depth_image is not None
-        else np.asarray(center_depth, dtype=np.float64).reshape(-1)
-    )
-    if z.shape[0] != a.shape[0]:
-        raise GraspArrayError(f"center_depth has {z.shape[0]} values for {a.shape[0]} rects")
-    g = rects_to_grasps6d(
-        a[:, 0:2], a[:, 2:4], a[:, 4], z, camera,
-        score=a[:, 5], object_id=_integral_ids(a[:, 6], "graspnetAPI rects"),
-    )  # fmt: skip
+    g = grasps6d_from_graspnetapi_rects(rects, camera, depth_image=depth_image, center_depth=center_depth)
     return planar_from_grasps6d(g, camera)
 
 
@@ -434,6 +458,20 @@ def planar_to_graspnetapi_rects(
     return rects, z
 
 
+def grasps6d_from_dgcan_rects(rects: npt.ArrayLike, camera: CameraIntrinsics) -> Grasps6D:
+    """DGCAN 8-column rects as 6-DoF grasps, the closing axis from the centre to the open point.
+
+    What :func:`grasps6d_from_graspnetapi_rects` is to graspnetAPI's rects (score rect submissions
+    through this, never through a canonical :class:`PlanarGrasps`); depth as in
+    :func:`planar_from_dgcan_rects`.
+    """
+    a = _rows(rects, 8, "DGCAN rects")
+    return rects_to_grasps6d(
+        a[:, 0:2], a[:, 2:4], a[:, 4], a[:, 7] / 1000.0 - GRASPNETAPI_GRASP_DEPTH, camera,
+        score=a[:, 5], object_id=_integral_ids(a[:, 6], "DGCAN rects"),
+    )  # fmt: skip
+
+
 def planar_from_dgcan_rects(rects: npt.ArrayLike, camera: CameraIntrinsics) -> PlanarGrasps:
     """DGCAN 8-column rects ``[center_x, center_y, open_x, open_y, height, score, object_id, depth_mm]``.
 
@@ -441,12 +479,7 @@ def planar_from_dgcan_rects(rects: npt.ArrayLike, camera: CameraIntrinsics) -> P
     the grasp point (grasp depth 0.02 m), so ``d = depth_mm / 1000`` is the fingertip depth.
     Rows with ``depth_mm ≤ 20`` or a zero opening are dropped; ``source_index`` is the input row.
     """
-    a = _rows(rects, 8, "DGCAN rects")
-    g = rects_to_grasps6d(
-        a[:, 0:2], a[:, 2:4], a[:, 4], a[:, 7] / 1000.0 - GRASPNETAPI_GRASP_DEPTH, camera,
-        score=a[:, 5], object_id=_integral_ids(a[:, 6], "DGCAN rects"),
-    )  # fmt: skip
-    return planar_from_grasps6d(g, camera)
+    return planar_from_grasps6d(grasps6d_from_dgcan_rects(rects, camera), camera)
 
 
 def planar_to_dgcan_rects(planar: PlanarGrasps, camera: CameraIntrinsics) -> npt.NDArray[np.float64]:

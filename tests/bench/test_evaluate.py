@@ -519,3 +519,72 @@ def test_evaluate_scene_stacks_views_and_checks_its_inputs(tiny_tree, rng):
     other = Protocol(name="other")
     with pytest.raises(ConfigError, match="protocol"):
         evaluate_view(predictions[0], gt, 0, other)
+
+
+# ---------------------------------------------------------------------------------------------
+# 1b. the graspnetapi-rect path: graspnetAPI's own 6-DoF → rect → 6-DoF, then eval_scene's steps
+
+RECT_SCRIPT = REPO / "tests" / "oracle" / "graspnetapi_rect_round_trip.py"
+
+
+def top_down_predictions(ds: GraspNetDataset, scene: int, camera: str, view: int, rng) -> Grasps6D:
+    """Label grasps turned top-down (closing axis kept in the image plane, every direction), plus
+    near-object grasps: graspnetAPI's ``to_rect_grasp_group`` keeps only top-down grasps."""
+    from graspnet_planar.conversions import top_down_rotation
+
+    labels = Grasps6D.concatenate(list(ds.view_grasps(scene, camera, view, friction_threshold=1.2)))
+    good = labels[rng.choice(len(labels), size=min(150, len(labels)), replace=False)]
+    theta = np.arctan2(good.closing_axis[:, 1], good.closing_axis[:, 0])
+    centers = ds.annotation(scene, camera, view).poses[:, :3, 3]
+    m = 60
+    grasps = Grasps6D(
+        rotation=top_down_rotation(np.concatenate([theta, rng.uniform(-np.pi, np.pi, m)])),
+        translation=np.concatenate([good.fingertip_center - 0.02 * np.array([0.0, 0.0, 1.0]),
+                                    centers[rng.integers(0, len(centers), m)] + rng.normal(scale=0.02, size=(m, 3))]),
+        width=np.concatenate([good.width, rng.uniform(0.01, 0.12, m)]),
+        depth=np.full(len(good) + m, 0.02),
+        score=np.concatenate([good.score, np.round(rng.random(m), 1)]),
+    )  # fmt: skip
+    # graspnetAPI's to_grasp_group indexes the depth image at each centre and crashes outside it
+    uv = ds.intrinsics(scene, camera).project(grasps.translation - 0.02 * grasps.approach_axis)  # rect centres
+    camera_k = ds.intrinsics(scene, camera)
+    inside = (uv[:, 0] > 20) & (uv[:, 0] < camera_k.width - 20) & (uv[:, 1] > 20) & (uv[:, 1] < camera_k.height - 20)
+    return grasps[inside]
+
+
+def test_graspnetapi_rect_submission_scores_as_graspnetapis_rect_path(tiny_tree, tmp_path):
+    """Rects made by graspnetAPI's ``to_rect_grasp_group``, scored by us as a graspnetapi-rect
+    submission, give graspnetAPI's numbers for its own path (``to_grasp_group`` with the depth image,
+    then ``eval_scene``'s steps), view by view."""
+    from benchmark.submission import to_grasps6d
+
+    ds = GraspNetDataset(tiny_tree)
+    scene, camera = 0, "realsense"
+    rng = np.random.default_rng(21)
+    dump = tmp_path / "dump" / f"scene_{scene:04d}" / camera
+    dump.mkdir(parents=True)
+    rects = {}
+    for view in VIEWS:
+        rows = grasps6d_to_rows(top_down_predictions(ds, scene, camera, view, rng))
+        np.savez(tmp_path / "in.npz", rows=rows, depth=ds.depth(scene, camera, view))
+        proc = subprocess.run(
+            [oracle_python(), str(RECT_SCRIPT), str(tmp_path / "in.npz"), str(tmp_path / "out.npz"), camera],
+            capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        with np.load(tmp_path / "out.npz") as out:
+            rects[view] = out["rects"]
+            np.save(dump / f"{view:04d}.npy", out["rows"])
+    result = tmp_path / "oracle.npz"
+    run_oracle("eval", str(tiny_tree), camera, str(scene), str(tmp_path / "dump"), str(result), *map(str, VIEWS))
+    gt = SceneGroundTruth.load(ds, scene, camera, P)
+    with np.load(result) as oracle:
+        for view in VIEWS:
+            grasps = to_grasps6d(rects[view], "graspnetapi-rect", camera_intrinsics=ds.intrinsics(scene, camera),
+                                 depth_image=ds.depth(scene, camera, view))  # fmt: skip
+            stored = np.load(dump / f"{view:04d}.npy").dtype
+            ours = evaluate_view(grasps, gt, view, P, stored_dtype=stored)
+            np.testing.assert_allclose(
+                ours.precision, oracle[f"acc_{view:04d}"], rtol=0, atol=1e-6, err_msg=f"view {view}"
+            )
+            assert oracle[f"acc_{view:04d}"].max() > 0, "the predictions should score"

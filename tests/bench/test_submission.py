@@ -27,10 +27,10 @@ from benchmark.submission import (
 )
 from graspnet_planar import CameraIntrinsics, Grasps6D, PlanarGrasps, RotationError, SubmissionError
 from graspnet_planar.conversions import (
+    grasps6d_from_dgcan_rects,
+    grasps6d_from_graspnetapi_rects,
     grasps6d_from_rows,
     grasps6d_to_rows,
-    planar_from_dgcan_rects,
-    planar_from_graspnetapi_rects,
     planar_to_grasps6d,
 )
 from graspnet_planar.geometry.views import camera_tilt_deg
@@ -127,9 +127,9 @@ def test_round_trip_writer_open_validate_convert(fmt, ds, tmp_path) -> None:
                         grasp_depth=0.02,
                     )
                 elif fmt == "dgcan-rect":
-                    direct = planar_to_grasps6d(planar_from_dgcan_rects(a, k), k, grasp_depth=0.02)
+                    direct = grasps6d_from_dgcan_rects(a, k)
                 elif fmt == "graspnetapi-rect":
-                    direct = planar_to_grasps6d(planar_from_graspnetapi_rects(a, k, depth_image=depth), k)
+                    direct = grasps6d_from_graspnetapi_rects(a, k, depth_image=depth)
                 else:
                     direct = grasps6d_from_rows(a)
                 assert got == direct
