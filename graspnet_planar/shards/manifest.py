@@ -13,7 +13,7 @@ from typing import Any
 
 from graspnet_planar.errors import ConfigError, GraspnetPlanarError, SourceDataError
 from graspnet_planar.shards.shard import ShardReader, ShardSummary, fsync_dir, sha256_file
-from graspnet_planar.shards.view import SCHEMA_VERSION, shard_name
+from graspnet_planar.shards.view import READABLE_SCHEMA_VERSIONS, SCHEMA_VERSION, shard_name
 
 __all__ = ["MANIFEST_NAME", "read_manifest", "verify_shards", "write_manifest"]
 
@@ -64,6 +64,10 @@ def write_manifest(
     from graspnet_planar import __version__
 
     out = Path(out_dir)
+    versions = {s.schema_version for s in shards}
+    if len(versions) > 1:
+        raise GraspnetPlanarError(f"the shards mix schema versions {sorted(versions)}; a manifest has one")
+    schema_version = versions.pop() if versions else SCHEMA_VERSION
     entries: list[dict[str, Any]] = []
     for s in sorted(shards, key=lambda s: (s.scene, s.camera, str(s.path))):
         try:
@@ -89,7 +93,7 @@ def write_manifest(
         raise GraspnetPlanarError("the manifest would list a shard file, or a scene and camera, twice")
     manifest = {
         "format": MANIFEST_FORMAT,
-        "schema_version": SCHEMA_VERSION,
+        "schema_version": schema_version,
         "package_version": __version__,
         "config_hash": config_hash,
         "config": config,
@@ -144,8 +148,9 @@ def read_manifest(out_dir: str | os.PathLike[str]) -> dict[str, Any]:
     if not isinstance(manifest, dict) or manifest.get("format") != MANIFEST_FORMAT:
         raise SourceDataError(f"{path}: not a GraspNet-Planar shard manifest (format must be {MANIFEST_FORMAT!r})")
     version = manifest.get("schema_version")
-    if version != SCHEMA_VERSION:
-        raise SourceDataError(f"{path}: unknown schema version {version!r} (this reader knows {SCHEMA_VERSION})")
+    if type(version) is not int or version not in READABLE_SCHEMA_VERSIONS:
+        known = ", ".join(map(str, READABLE_SCHEMA_VERSIONS))
+        raise SourceDataError(f"{path}: unknown schema version {version!r} (this reader knows {known})")
     top: dict[str, type] = {"config_hash": str, "config": dict, "shards": list, "package_version": str}
     for key, kind in top.items():
         if not isinstance(manifest.get(key), kind):
@@ -185,11 +190,11 @@ def verify_shards(out_dir: str | os.PathLike[str]) -> list[str]:
     for p in sorted(out.rglob("*.tmp")):
         problems.append(f"{p}: leftover temporary file (an interrupted write)")
     for entry in manifest["shards"]:
-        problems.extend(_verify_entry(out, entry, manifest["config_hash"]))
+        problems.extend(_verify_entry(out, entry, manifest["config_hash"], manifest["schema_version"]))
     return problems
 
 
-def _verify_entry(out: Path, entry: dict[str, Any], config_hash: str) -> list[str]:
+def _verify_entry(out: Path, entry: dict[str, Any], config_hash: str, schema_version: int) -> list[str]:
     path = out / entry["file"]
     if not path.is_file():
         return [f"{path}: shard listed in {MANIFEST_NAME} is missing"]
@@ -210,7 +215,13 @@ def _verify_entry(out: Path, entry: dict[str, Any], config_hash: str) -> list[st
     try:
         with ShardReader(path) as reader:
             meta = reader.metadata
-            for key, want in (("scene", entry["scene"]), ("camera", entry["camera"]), ("config_hash", config_hash)):
+            checks = (
+                ("scene", entry["scene"]),
+                ("camera", entry["camera"]),
+                ("config_hash", config_hash),
+                ("schema_version", schema_version),
+            )
+            for key, want in checks:
                 if meta.get(key) != str(want):
                     problems.append(f"{path}: shard metadata {key}={meta.get(key)!r}, the manifest says {want!r}")
             views = grasps = 0

@@ -20,21 +20,24 @@ from typing import IO, Any
 
 from graspnet_planar.errors import ConfigError, GraspnetPlanarError, OutputError, SourceDataError
 from graspnet_planar.shards.view import (
-    ARRAY_ENCODING,
     ARRAY_TOPICS,
-    CAMERA_INFO_ENCODING,
     CAMERA_INFO_SCHEMA,
     CAMERA_INFO_TOPIC,
-    PNG_ENCODING,
-    PNG_TOPICS,
+    FOXGLOVE_TOPICS,
+    PROTOBUF_ENCODING,
+    READABLE_SCHEMA_VERSIONS,
     SCHEMA_VERSION,
-    VIEW_TOPICS,
+    TOPICS_BY_VERSION,
     ShardView,
     channel_metadata,
     check_camera,
     check_scene,
+    check_schema_version,
     decode_view,
     encode_view,
+    foxglove_class,
+    topic_encoding,
+    view_log_time,
 )
 
 __all__ = ["RECORD_SIZE_LIMIT", "ShardReader", "ShardSummary", "ShardWriter", "sha256_file"]
@@ -95,6 +98,8 @@ class ShardSummary:
         File size.
     view_ids : tuple of int
         The views, ascending.
+    schema_version : int
+        The shard's layout version.
     """
 
     path: Path
@@ -105,6 +110,7 @@ class ShardSummary:
     sha256: str
     bytes: int
     view_ids: tuple[int, ...] = ()
+    schema_version: int = SCHEMA_VERSION
 
 
 class _HashingStream:
@@ -144,9 +150,20 @@ class ShardWriter:
     metadata : dict of str to str
         Extra file-level metadata; must hold ``config_hash``. Keys ``format``, ``schema_version``,
         ``scene``, ``camera`` and ``package_version`` are written by the writer itself.
+    schema_version : int, optional
+        Layout to write: :data:`SCHEMA_VERSION` (2, Foxglove messages) by default; 1 writes the
+        previous layout (for tools and benchmarks that compare the two).
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, scene: int, camera: str, metadata: dict[str, str]) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        scene: int,
+        camera: str,
+        metadata: dict[str, str],
+        schema_version: int | None = None,
+    ) -> None:
         from mcap.writer import CompressionType, Writer
 
         from graspnet_planar import __version__
@@ -161,6 +178,7 @@ class ShardWriter:
         clash = sorted(set(metadata) & set(_RESERVED_KEYS))
         if clash:
             raise ConfigError(f"{self.path}: shard metadata keys {clash} are reserved for the writer")
+        self.schema_version = SCHEMA_VERSION if schema_version is None else check_schema_version(schema_version)
         self.tmp_path = self.path.with_name(self.path.name + ".tmp")
         self.summary: ShardSummary | None = None
         self._view_ids: list[int] = []
@@ -174,28 +192,34 @@ class ShardWriter:
                 SHARD_METADATA,
                 {
                     "format": FORMAT_NAME,
-                    "schema_version": str(SCHEMA_VERSION),
+                    "schema_version": str(self.schema_version),
                     "scene": str(self.scene),
                     "camera": self.camera,
                     "package_version": __version__,
                     **metadata,
                 },
             )
-            schema = self._writer.register_schema(
-                "graspnet_planar.CameraIntrinsics", "jsonschema", json.dumps(CAMERA_INFO_SCHEMA).encode()
-            )
-            self._channels: dict[str, int] = {}
-            for topic in VIEW_TOPICS:
-                encoding = (
-                    PNG_ENCODING
-                    if topic in PNG_TOPICS
-                    else ARRAY_ENCODING
-                    if topic in ARRAY_TOPICS
-                    else CAMERA_INFO_ENCODING
+            schemas = {
+                CAMERA_INFO_TOPIC: self._writer.register_schema(
+                    "graspnet_planar.CameraIntrinsics", "jsonschema", json.dumps(CAMERA_INFO_SCHEMA).encode()
                 )
-                schema_id = schema if topic == CAMERA_INFO_TOPIC else 0
+            }
+            if self.schema_version == 2:
+                from mcap_protobuf.schema import register_schema
+
+                by_type: dict[str, int] = {}
+                for topic, (type_name, _) in FOXGLOVE_TOPICS.items():
+                    if type_name not in by_type:
+                        by_type[type_name] = register_schema(self._writer, foxglove_class(type_name))
+                    schemas[topic] = by_type[type_name]
+            self._topics = TOPICS_BY_VERSION[self.schema_version]
+            self._channels: dict[str, int] = {}
+            for topic in self._topics:
                 self._channels[topic] = self._writer.register_channel(
-                    topic, encoding, schema_id, channel_metadata(topic)
+                    topic,
+                    topic_encoding(topic, self.schema_version),
+                    schemas.get(topic, 0),
+                    channel_metadata(topic, self.schema_version),
                 )
         except BaseException:
             self.abort()
@@ -226,16 +250,17 @@ class ShardWriter:
                 f"{self.path}: views must be written in ascending order; "
                 f"got view {view.view} after {self._view_ids[-1]}"
             )
-        messages = encode_view(view)
+        messages = encode_view(view, self.schema_version)
         size = sum(len(m) for m in messages.values())
         if size > MAX_VIEW_BYTES:
             raise GraspnetPlanarError(f"{self.path}: view {view.view} is {size} bytes, over the {MAX_VIEW_BYTES} limit")
+        time = view_log_time(view.view, self.schema_version)
         try:
-            for topic in VIEW_TOPICS:
+            for topic in self._topics:
                 self._writer.add_message(
                     self._channels[topic],
-                    log_time=view.view,
-                    publish_time=view.view,
+                    log_time=time,
+                    publish_time=time,
                     sequence=view.view,
                     data=messages[topic],
                 )
@@ -291,6 +316,7 @@ class ShardWriter:
             self._stream.sha.hexdigest(),
             size,
             tuple(self._view_ids),
+            self.schema_version,
         )
         log.debug("wrote %s: %d views, %d grasps, %d bytes", self.path, len(self._view_ids), self._grasps, size)
         return self.summary
@@ -382,10 +408,13 @@ class ShardReader:
         shard = records.get(SHARD_METADATA)
         if shard is None or shard.get("format") != FORMAT_NAME:
             raise SourceDataError(f"not a GraspNet-Planar shard (no {SHARD_METADATA!r} metadata record)")
-        if shard.get("schema_version") != str(SCHEMA_VERSION):
+        known = {str(v): v for v in READABLE_SCHEMA_VERSIONS}
+        if shard.get("schema_version") not in known:
             raise SourceDataError(
-                f"unknown shard schema version {shard.get('schema_version')!r} (this reader knows {SCHEMA_VERSION})"
+                f"unknown shard schema version {shard.get('schema_version')!r} (this reader knows {', '.join(known)})"
             )
+        self.schema_version: int = known[shard["schema_version"]]
+        topics = TOPICS_BY_VERSION[self.schema_version]
         contents = records.get(CONTENTS_METADATA)
         if contents is None:
             raise SourceDataError(f"no {CONTENTS_METADATA!r} metadata record")
@@ -400,14 +429,26 @@ class ShardReader:
         self._metadata = {**shard, **contents}
         self._topics: dict[int, str] = {}
         for channel in summary.channels.values():
-            if channel.topic in VIEW_TOPICS:
+            if channel.topic in topics:
                 self._topics[channel.id] = channel.topic
+                encoding = topic_encoding(channel.topic, self.schema_version)
+                if channel.message_encoding != encoding:
+                    raise SourceDataError(
+                        f"channel {channel.topic} has message encoding {channel.message_encoding!r}, "
+                        f"expected {encoding!r}"
+                    )
+                if encoding == PROTOBUF_ENCODING:
+                    schema = summary.schemas.get(channel.schema_id)
+                    want_type = FOXGLOVE_TOPICS[channel.topic][0]
+                    if schema is None or (schema.name, schema.encoding) != (want_type, "protobuf"):
+                        got_type = None if schema is None else (schema.name, schema.encoding)
+                        raise SourceDataError(f"channel {channel.topic} has schema {got_type}, expected {want_type}")
                 if channel.topic in ARRAY_TOPICS:
-                    want = {k: channel_metadata(channel.topic)[k] for k in ("dtype", "shape")}
+                    want = {k: channel_metadata(channel.topic, self.schema_version)[k] for k in ("dtype", "shape")}
                     got = {k: channel.metadata.get(k) for k in ("dtype", "shape")}
                     if got != want:
                         raise SourceDataError(f"channel {channel.topic} has layout {got}, expected {want}")
-        missing = set(VIEW_TOPICS) - set(self._topics.values())
+        missing = set(topics) - set(self._topics.values())
         if missing and self._view_ids:
             raise SourceDataError(f"the shard lacks the channel(s) {sorted(missing)}")
         stats = summary.statistics
@@ -451,7 +492,8 @@ class ShardReader:
                 f"{self.path}: view {view_id}: no such view (the shard has {len(self._view_ids)} views)"
             )
         with _corrupt(self.path, view_id):
-            messages = self._reader.iter_messages(starting_at=view_id, ending_before=view_id + 1)
+            time = view_log_time(view_id, self.schema_version)
+            messages = self._reader.iter_messages(starting_at=time, ending_before=time + 1)
             return self._decode(view_id, ((self._topics.get(c.id), m) for _, c, m in messages))
 
     def __iter__(self) -> Iterator[ShardView]:
@@ -467,4 +509,4 @@ class ShardReader:
             if topic in data:
                 raise SourceDataError(f"view {view_id} has two {topic} messages")
             data[topic] = message.data
-        return decode_view(self.scene, self.camera, view_id, data)
+        return decode_view(self.scene, self.camera, view_id, data, self.schema_version)

@@ -1,4 +1,4 @@
-"""One view of a shard (:class:`ShardView`) and the byte layout of its messages (schema version 1).
+"""One view of a shard (:class:`ShardView`) and the byte layout of its messages (schema versions 1 and 2).
 
 Everything a reader without this package needs is in ``docs/shards.md``; the constants here are the
 single source of that layout: topics, message encodings, channel metadata and array dtypes.
@@ -20,14 +20,17 @@ from graspnet_planar.camera import CameraIntrinsics
 from graspnet_planar.errors import GeometryError, GraspnetPlanarError, SourceDataError
 from graspnet_planar.grasps import PlanarGrasps
 
-__all__ = ["SCHEMA_VERSION", "ShardView", "shard_name"]
+__all__ = ["READABLE_SCHEMA_VERSIONS", "SCHEMA_VERSION", "ShardView", "shard_name"]
 
-#: Version of the shard layout; readers refuse versions they do not know.
-SCHEMA_VERSION = 1
+#: Version of the shard layout the writer writes; readers refuse versions they do not know.
+SCHEMA_VERSION = 2
+#: Versions :class:`~graspnet_planar.shards.ShardReader` reads.
+READABLE_SCHEMA_VERSIONS = (1, 2)
 
-PNG_ENCODING = "x-png"  # message data = one complete PNG file
+PNG_ENCODING = "x-png"  # schema 1: message data = one complete PNG file
 ARRAY_ENCODING = "x-ndarray"  # message data = raw C-order array bytes, dtype/shape in channel metadata
 CAMERA_INFO_ENCODING = "json"
+PROTOBUF_ENCODING = "protobuf"  # schema 2: foxglove.* protobuf messages, schema = FileDescriptorSet
 
 #: (n, 8) float64 grasp columns and (n, 2) int64 grasp columns, in storage order.
 GRASP_FLOAT_COLUMNS = ("u", "v", "d", "w", "h", "theta", "score", "friction_coefficient")
@@ -63,8 +66,34 @@ CAMERA_INFO_SCHEMA = {
     },
     "required": list(CAMERA_INFO_KEYS),
 }
-#: Messages of one view, in the order the writer logs them.
-VIEW_TOPICS = (CAMERA_INFO_TOPIC, *ARRAY_TOPICS, *PNG_TOPICS)
+#: Schema 2: topic -> (foxglove protobuf message type, channel metadata). ``/rgb`` and ``/depth`` carry
+#: the same PNG bytes as schema 1's ``x-png`` messages, wrapped in ``foxglove.CompressedImage``; the
+#: other four are drawn from the view's arrays (readers that want numbers use the arrays).
+FOXGLOVE_TOPICS: dict[str, tuple[str, dict[str, str]]] = {
+    "/rgb": ("foxglove.CompressedImage", {"description": PNG_TOPICS["/rgb"]["description"]}),
+    "/depth": ("foxglove.CompressedImage", {"description": PNG_TOPICS["/depth"]["description"]}),
+    "/camera_calibration": (
+        "foxglove.CameraCalibration",
+        {"description": "the intrinsics of /camera_info, no distortion"},
+    ),
+    "/tf": (
+        "foxglove.FrameTransforms",
+        {"description": "table -> camera (the camera pose) and camera -> object_<id> (the object poses)"},
+    ),
+    "/grasps/annotations": (
+        "foxglove.ImageAnnotations",
+        {"description": "per grasp, in label order: outline (LINE_LOOP) and jaws (LINE_LIST), coloured by score"},
+    ),
+    "/grasps/grippers": (
+        "foxglove.SceneUpdate",
+        {"description": "per grasp, entity grasp_<row>: GripperSpec() fingers and palm as cubes, coloured by score"},
+    ),
+}
+#: Messages of one view, in the order the writer logs them, per schema version.
+TOPICS_BY_VERSION: dict[int, tuple[str, ...]] = {
+    1: (CAMERA_INFO_TOPIC, *ARRAY_TOPICS, *PNG_TOPICS),
+    2: (CAMERA_INFO_TOPIC, *ARRAY_TOPICS, *FOXGLOVE_TOPICS),
+}
 
 _CAMERA_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -212,8 +241,40 @@ class ShardView:
 
 
 # ----------------------------------------------------------------------------- message codec
-def channel_metadata(topic: str) -> dict[str, str]:
+def check_schema_version(version: object) -> int:
+    if version not in READABLE_SCHEMA_VERSIONS or isinstance(version, bool):
+        raise GraspnetPlanarError(f"shard schema version must be one of {READABLE_SCHEMA_VERSIONS}, got {version!r}")
+    return int(version)  # type: ignore[call-overload]
+
+
+def view_log_time(view: int, version: int = SCHEMA_VERSION) -> int:
+    """MCAP log time of a view's messages: the view id (schema 1), ``view × 10⁹`` ns (schema 2, one second apart)."""
+    from graspnet_planar.shards.foxglove import view_log_time as foxglove_time
+
+    return int(view) if version == 1 else foxglove_time(view)
+
+
+def topic_encoding(topic: str, version: int = SCHEMA_VERSION) -> str:
+    """The message encoding of ``topic`` in a shard of schema ``version``."""
+    if topic == CAMERA_INFO_TOPIC:
+        return CAMERA_INFO_ENCODING
+    if topic in ARRAY_TOPICS:
+        return ARRAY_ENCODING
+    return PNG_ENCODING if version == 1 else PROTOBUF_ENCODING
+
+
+def foxglove_class(type_name: str) -> Any:
+    """The generated protobuf class of a ``foxglove.*`` message type (``foxglove-schemas-protobuf``)."""
+    import importlib
+
+    name = type_name.removeprefix("foxglove.")
+    return getattr(importlib.import_module(f"foxglove_schemas_protobuf.{name}_pb2"), name)
+
+
+def channel_metadata(topic: str, version: int = SCHEMA_VERSION) -> dict[str, str]:
     """The channel metadata the writer registers for ``topic``."""
+    if version == 2 and topic in FOXGLOVE_TOPICS:
+        return dict(FOXGLOVE_TOPICS[topic][1])
     if topic in PNG_TOPICS:
         return dict(PNG_TOPICS[topic])
     if topic == CAMERA_INFO_TOPIC:
@@ -222,8 +283,8 @@ def channel_metadata(topic: str) -> dict[str, str]:
     return {"dtype": dtype, "shape": json.dumps(list(shape)), "order": "C", **extra}
 
 
-def encode_view(view: ShardView) -> dict[str, bytes]:
-    """``{topic: message bytes}`` of one view."""
+def encode_view(view: ShardView, version: int = SCHEMA_VERSION) -> dict[str, bytes]:
+    """``{topic: message bytes}`` of one view in schema ``version``."""
     k = view.intrinsics
     info = {
         "fx": float(k.fx),
@@ -246,9 +307,37 @@ def encode_view(view: ShardView) -> dict[str, bytes]:
     out = {CAMERA_INFO_TOPIC: json.dumps(info, allow_nan=False).encode()}
     for topic, arr in arrays.items():
         out[topic] = np.ascontiguousarray(arr, dtype=ARRAY_TOPICS[topic][0]).tobytes()
-    out["/rgb"] = view.rgb_png
-    out["/depth"] = view.depth_png
+    if version == 1:
+        out["/rgb"] = view.rgb_png
+        out["/depth"] = view.depth_png
+        return out
+    from graspnet_planar.conversions import planar_to_grasps6d
+    from graspnet_planar.shards import foxglove
+    from graspnet_planar.visualize import score_colors
+
+    out["/rgb"] = foxglove.compressed_image(view.rgb_png, view.view).SerializeToString()
+    out["/depth"] = foxglove.compressed_image(view.depth_png, view.view).SerializeToString()
+    out["/camera_calibration"] = foxglove.camera_calibration(k, view.view).SerializeToString()
+    out["/tf"] = foxglove.frame_transforms(
+        view.camera_pose, view.object_ids, view.object_poses, view.view
+    ).SerializeToString()
+    out["/grasps/annotations"] = foxglove.rectangle_annotations(view.grasps, view.view)
+    grippers = planar_to_grasps6d(view.grasps, k)
+    out["/grasps/grippers"] = foxglove.gripper_scene_update(grippers, view.view, score_colors(view.grasps.score))
     return out
+
+
+def _png_of_compressed_image(topic: str, data: bytes) -> bytes:
+    """The PNG bytes of a schema-2 ``foxglove.CompressedImage`` message."""
+    from google.protobuf.message import DecodeError
+
+    try:
+        message = foxglove_class("foxglove.CompressedImage").FromString(data)
+    except DecodeError as exc:
+        raise SourceDataError(f"{topic}: not a foxglove.CompressedImage message ({exc})") from exc
+    if message.format != "png":
+        raise SourceDataError(f"{topic}: image format {message.format!r}, expected 'png'")
+    return bytes(message.data)
 
 
 def _decode_array(topic: str, data: bytes) -> npt.NDArray[Any]:
@@ -259,9 +348,14 @@ def _decode_array(topic: str, data: bytes) -> npt.NDArray[Any]:
     return np.frombuffer(data, dtype=dtype).reshape(shape).astype(dtype[1:], copy=False)
 
 
-def decode_view(scene: int, camera: str, view: int, messages: dict[str, bytes]) -> ShardView:
-    """The :class:`ShardView` of one view's ``{topic: message bytes}`` (inverse of :func:`encode_view`)."""
-    missing = [t for t in VIEW_TOPICS if t not in messages]
+def decode_view(
+    scene: int, camera: str, view: int, messages: dict[str, bytes], version: int = SCHEMA_VERSION
+) -> ShardView:
+    """The :class:`ShardView` of one view's ``{topic: message bytes}`` (inverse of :func:`encode_view`).
+
+    Schema 2's drawn channels (calibration, transforms, annotations, grippers) must be present but are
+    not read: the view's values come from ``/camera_info``, the arrays and the PNG bytes."""
+    missing = [t for t in TOPICS_BY_VERSION[version] if t not in messages]
     if missing:
         raise SourceDataError(f"view {view} lacks the message(s) {missing}")
     try:
@@ -275,12 +369,15 @@ def decode_view(scene: int, camera: str, view: int, messages: dict[str, bytes]) 
             raise SourceDataError(f"/grasps/float has {floats.shape[0]} rows but /grasps/int has {ints.shape[0]}")
         columns = dict(zip(GRASP_FLOAT_COLUMNS, floats.T, strict=True))
         columns.update(zip(GRASP_INT_COLUMNS, ints.T, strict=True))
+        images = {t: messages[t] for t in PNG_TOPICS}
+        if version == 2:
+            images = {t: _png_of_compressed_image(t, data) for t, data in images.items()}
         return ShardView(
             scene=scene,
             camera=camera,
             view=view,
-            rgb_png=messages["/rgb"],
-            depth_png=messages["/depth"],
+            rgb_png=images["/rgb"],
+            depth_png=images["/depth"],
             intrinsics=intrinsics,
             camera_pose=arrays["/camera_pose"],
             object_ids=arrays["/objects/ids"],

@@ -80,9 +80,15 @@ def make_view(rng: np.random.Generator, view: int, n: int, k: int, scene: int = 
     )
 
 
-def write_shard(out: Path, views: list[ShardView], scene: int = SCENE, **metadata: str) -> ShardSummary:
+def write_shard(
+    out: Path, views: list[ShardView], scene: int = SCENE, schema_version: int | None = None, **metadata: str
+) -> ShardSummary:
     with ShardWriter(
-        out / shard_name(scene, CAMERA), scene=scene, camera=CAMERA, metadata={"config_hash": CONFIG_HASH, **metadata}
+        out / shard_name(scene, CAMERA),
+        scene=scene,
+        camera=CAMERA,
+        metadata={"config_hash": CONFIG_HASH, **metadata},
+        schema_version=schema_version,
     ) as writer:
         for view in views:
             writer.write_view(view)
@@ -152,7 +158,7 @@ def test_random_access_decompresses_only_that_view(
         for k in (8, 0, 12, 3):
             chunks.clear()
             assert_same_view(reader.read_view(k), views[list(VIEWS).index(k)])
-            assert chunks == [k]
+            assert chunks == [k * 10**9]  # schema 2: view k is logged at k seconds
         with pytest.raises(SourceDataError, match=r"scene_0007_realsense\.mcap: view 5: no such view"):
             reader.read_view(5)
 
@@ -164,9 +170,12 @@ def test_a_shard_with_no_views(tmp_path: Path) -> None:
         assert reader.view_ids() == [] and list(reader) == []
 
 
-def test_decode_with_mcap_and_numpy_only(shard: ShardSummary, views: list[ShardView]) -> None:
-    """Follows docs/shards.md with nothing but mcap, numpy, json and Pillow."""
+def test_decode_with_mcap_and_numpy_only(tmp_path: Path, views: list[ShardView]) -> None:
+    """Follows docs/shards.md's schema-1 recipe with nothing but mcap, numpy, json and Pillow (schema 2:
+    test_foxglove.py)."""
     from mcap.reader import NonSeekingReader, make_reader
+
+    shard = write_shard(tmp_path, views, schema_version=1)
 
     decoded: dict[int, dict] = {}
     with open(shard.path, "rb") as f:
@@ -327,7 +336,7 @@ def test_flipped_bytes_in_a_view_name_the_file_and_the_view(shard: ShardSummary,
 
         summary = make_reader(f).get_summary()
         assert summary is not None
-        chunk = next(c for c in summary.chunk_indexes if c.message_start_time == 8)
+        chunk = next(c for c in summary.chunk_indexes if c.message_start_time == 8 * 10**9)
     data[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
@@ -356,17 +365,19 @@ def test_random_corruption_never_escapes_as_another_error(shard: ShardSummary, t
     assert failures > 50  # most flips are caught (the rest hit indexes this reader does not use)
 
 
-def test_not_a_shard(tmp_path: Path, views: list[ShardView], monkeypatch: pytest.MonkeyPatch) -> None:
+def test_not_a_shard(tmp_path: Path, views: list[ShardView]) -> None:
     png = tmp_path / "image.mcap"
     png.write_bytes(views[0].rgb_png)
     with pytest.raises(SourceDataError, match=r"image\.mcap: corrupt or truncated shard"):
         ShardReader(png)
     with pytest.raises(SourceDataError, match=r"missing\.mcap: shard file is missing"):
         ShardReader(tmp_path / "missing.mcap")
-    monkeypatch.setattr("graspnet_planar.shards.shard.SCHEMA_VERSION", 99)
     future = write_shard(tmp_path, views[:1])
-    monkeypatch.undo()
-    with pytest.raises(SourceDataError, match="unknown shard schema version '99'"):
+    data = future.path.read_bytes()
+    field = b"schema_version" + len(str(SCHEMA_VERSION)).to_bytes(4, "little") + str(SCHEMA_VERSION).encode()
+    assert data.count(field) == 1  # the MCAP metadata record's key and length-prefixed value
+    future.path.write_bytes(data.replace(field, field[:-1] + b"9"))
+    with pytest.raises(SourceDataError, match="unknown shard schema version '9'"):
         ShardReader(future.path)
 
 
@@ -443,7 +454,7 @@ def test_verify_catches_a_shard_of_another_config(folder: Path, rng: np.random.G
     [
         (None, "no manifest"),
         ("{not json", "corrupt manifest"),
-        (json.dumps({"format": "graspnet-planar-shards", "schema_version": 2}), "unknown schema version 2"),
+        (json.dumps({"format": "graspnet-planar-shards", "schema_version": 3}), "unknown schema version 3"),
         (json.dumps({"format": "something-else"}), "not a GraspNet-Planar shard manifest"),
     ],
 )

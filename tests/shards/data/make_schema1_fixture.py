@@ -44,15 +44,34 @@ for view, n, k in ((4, 5, 2), (9, 0, 0)):
     pose[:3, :3], pose[:3, 3] = rotation, rng.normal(size=3)
     mu = rng.choice([0.2, 0.4, 1.2, -1.0], n)
     grasps = PlanarGrasps(
-        u=rng.uniform(10, 54, n), v=rng.uniform(10, 38, n), d=rng.uniform(0.4, 0.8, n),
-        w=rng.uniform(4, 20, n), h=rng.uniform(2, 6, n), theta=rng.uniform(-np.pi / 2, np.pi / 2, n),
-        score=1.1 - mu, friction_coefficient=mu, object_id=rng.integers(0, 88, n),
+        u=rng.uniform(10, 54, n),
+        v=rng.uniform(10, 38, n),
+        d=rng.uniform(0.4, 0.8, n),
+        w=rng.uniform(4, 20, n),
+        h=rng.uniform(2, 6, n),
+        theta=rng.uniform(-np.pi / 2, np.pi / 2, n),
+        score=1.1 - mu,
+        friction_coefficient=mu,
+        object_id=rng.integers(0, 88, n),
         source_index=rng.integers(0, 10**6, n),
     )
-    views.append(ShardView(7, "realsense", view, png(rgb), png(depth), K, pose,
-                           rng.choice(88, k, replace=False), np.tile(pose, (k, 1, 1)), grasps))
-with ShardWriter(OUT / shard_name(7, "realsense"), scene=7, camera="realsense",
-                 metadata={"config_hash": "golden-schema-1"}) as w:
+    views.append(
+        ShardView(
+            7,
+            "realsense",
+            view,
+            png(rgb),
+            png(depth),
+            K,
+            pose,
+            rng.choice(88, k, replace=False),
+            np.tile(pose, (k, 1, 1)),
+            grasps,
+        )
+    )
+with ShardWriter(
+    OUT / shard_name(7, "realsense"), scene=7, camera="realsense", metadata={"config_hash": "golden-schema-1"}
+) as w:
     for v in views:
         w.write_view(v)
 write_manifest(OUT, config={"fixture": "schema 1"}, config_hash="golden-schema-1", shards=[w.summary])
