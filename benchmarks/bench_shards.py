@@ -1,6 +1,7 @@
-"""Shard I/O measurements (docs/shards.md): the chosen layout vs alternatives.
+"""Shard I/O measurements (docs/shards.md): schema 1 vs schema 2, and the chosen layout vs alternatives.
 
-Run from the repository root: .venv/bin/python benchmarks/bench_shards.py   (VIEWS=16 by default)
+Run from the repository root: .venv/bin/python benchmarks/bench_shards.py   (VIEWS=16 by default;
+SCHEMAS_ONLY=1 stops after the schema 1 / schema 2 comparison)
 """
 
 import base64
@@ -100,6 +101,46 @@ def best(f, reps=3):
         ts.append(time.perf_counter() - t)
     return min(ts)
 
+
+# ---- schema 1 vs schema 2 (ShardWriter / ShardReader, medians of 5)
+def median(f, reps=5):
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        f()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
+print("\nschema 1 vs schema 2 (ShardWriter incl. checks, SHA-256, fsync; ShardReader random read_view; medians of 5):")
+ks = list(rng.permutation(V))
+by_schema = {}
+for version in (1, 2):
+    q = tmp / f"v{version}" / shard_name(0, "realsense")
+    q.parent.mkdir()
+
+    def write_v(q=q, version=version):
+        with ShardWriter(q, scene=0, camera="realsense", metadata={"config_hash": "x"}, schema_version=version) as w:
+            for v in views:
+                w.write_view(v)
+
+    tw = median(write_v)
+    with ShardReader(q) as r:
+        tr = median(lambda r=r: [r.read_view(int(k)) for k in ks])
+    te = median(lambda version=version: [encode_view(v, version) for v in views])
+    channels = {
+        t: np.mean([len(encode_view(v, version)[t]) for v in views[:4]]) for t in encode_view(views[0], version)
+    }
+    by_schema[version] = (q.stat().st_size / V, tw / V, tr / V)
+    print(
+        f"  schema {version}: {q.stat().st_size / V / 1e6:.3f} MB/view on disk, write {tw / V * 1e3:.1f} ms/view "
+        f"(encode_view alone {te / V * 1e3:.1f} ms), read_view {tr / V * 1e3:.1f} ms/view"
+    )
+    print("    raw message bytes per view: " + ", ".join(f"{t} {b / 1e3:.1f} kB" for t, b in channels.items()))
+(b1, w1, r1), (b2, w2, r2) = by_schema[1], by_schema[2]
+print(f"  ratios schema 2 / schema 1: bytes {b2 / b1:.3f}, write {w2 / w1:.2f}, read {r2 / r1:.2f}")
+if os.environ.get("SCHEMAS_ONLY"):
+    raise SystemExit(0)
 
 # ---- the chosen writer/reader
 p = tmp / shard_name(0, "realsense")

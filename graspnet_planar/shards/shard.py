@@ -23,6 +23,7 @@ from graspnet_planar.shards.view import (
     ARRAY_TOPICS,
     CAMERA_INFO_SCHEMA,
     CAMERA_INFO_TOPIC,
+    DRAWN_TOPICS,
     FOXGLOVE_TOPICS,
     PROTOBUF_ENCODING,
     READABLE_SCHEMA_VERSIONS,
@@ -257,6 +258,8 @@ class ShardWriter:
         time = view_log_time(view.view, self.schema_version)
         try:
             for topic in self._topics:
+                if topic == DRAWN_TOPICS[0]:
+                    self._writer.flush()  # schema 2: the drawings get their own chunk, readers of values skip it
                 self._writer.add_message(
                     self._channels[topic],
                     log_time=time,
@@ -264,7 +267,7 @@ class ShardWriter:
                     sequence=view.view,
                     data=messages[topic],
                 )
-            self._writer.flush()  # closes the chunk: one view = one chunk = one decompression to read it
+            self._writer.flush()  # closes the chunk: one view's values = one chunk = one decompression to read it
         except OSError as exc:
             self.abort()
             raise OutputError(
@@ -449,6 +452,7 @@ class ShardReader:
                     if got != want:
                         raise SourceDataError(f"channel {channel.topic} has layout {got}, expected {want}")
         missing = set(topics) - set(self._topics.values())
+        self._value_topics = [t for t in topics if t not in DRAWN_TOPICS]
         if missing and self._view_ids:
             raise SourceDataError(f"the shard lacks the channel(s) {sorted(missing)}")
         stats = summary.statistics
@@ -493,7 +497,7 @@ class ShardReader:
             )
         with _corrupt(self.path, view_id):
             time = view_log_time(view_id, self.schema_version)
-            messages = self._reader.iter_messages(starting_at=time, ending_before=time + 1)
+            messages = self._reader.iter_messages(topics=self._value_topics, starting_at=time, ending_before=time + 1)
             return self._decode(view_id, ((self._topics.get(c.id), m) for _, c, m in messages))
 
     def __iter__(self) -> Iterator[ShardView]:

@@ -89,6 +89,9 @@ FOXGLOVE_TOPICS: dict[str, tuple[str, dict[str, str]]] = {
         {"description": "per grasp, entity grasp_<row>: GripperSpec() fingers and palm as cubes, coloured by score"},
     ),
 }
+#: Schema 2's channels drawn from the others: written in a view's second chunk, which readers of the
+#: values (ShardReader) never decompress; Foxglove reads both.
+DRAWN_TOPICS = ("/camera_calibration", "/tf", "/grasps/annotations", "/grasps/grippers")
 #: Messages of one view, in the order the writer logs them, per schema version.
 TOPICS_BY_VERSION: dict[int, tuple[str, ...]] = {
     1: (CAMERA_INFO_TOPIC, *ARRAY_TOPICS, *PNG_TOPICS),
@@ -353,9 +356,9 @@ def decode_view(
 ) -> ShardView:
     """The :class:`ShardView` of one view's ``{topic: message bytes}`` (inverse of :func:`encode_view`).
 
-    Schema 2's drawn channels (calibration, transforms, annotations, grippers) must be present but are
-    not read: the view's values come from ``/camera_info``, the arrays and the PNG bytes."""
-    missing = [t for t in TOPICS_BY_VERSION[version] if t not in messages]
+    Schema 2's drawn channels (:data:`DRAWN_TOPICS`) are not needed: the view's values come from
+    ``/camera_info``, the arrays and the PNG bytes (the reader checks that the drawn channels exist)."""
+    missing = [t for t in TOPICS_BY_VERSION[version] if t not in messages and t not in DRAWN_TOPICS]
     if missing:
         raise SourceDataError(f"view {view} lacks the message(s) {missing}")
     try:
