@@ -258,10 +258,20 @@ def verify(shards: str) -> None:
     default=None,
     help="Which camera's shard (needed when the folder holds both).",
 )
-@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="PNG to write.")
-@click.option("--max-grasps", default=200, show_default=True, help="Draw the best N grasps (0 = all).")
-def show(shards: str, scene: int, view: int, camera: str | None, out_path: str, max_grasps: int) -> None:
-    """Draw a view's rectangles on its RGB image, coloured by score (blue 0 → red 1)."""
+@click.option("--out", "out_path", default=None, type=click.Path(dir_okay=False), help="PNG to write.")
+@click.option(
+    "--mcap",
+    "mcap_path",
+    default=None,
+    type=click.Path(dir_okay=False),
+    help="Foxglove file to write: image, depth, rectangles, transforms and every label's gripper.",
+)
+@click.option("--max-grasps", default=200, show_default=True, help="Draw the best N grasps in the PNG (0 = all).")
+def show(
+    shards: str, scene: int, view: int, camera: str | None, out_path: str | None, mcap_path: str | None, max_grasps: int
+) -> None:
+    """Draw a view's rectangles on its RGB image, coloured by score (blue 0 → red 1): a PNG (--out)
+    and/or a file to open in Foxglove (--mcap)."""
     from pathlib import Path
 
     from PIL import Image
@@ -270,6 +280,8 @@ def show(shards: str, scene: int, view: int, camera: str | None, out_path: str, 
     from graspnet_planar.shards import ShardReader, shard_name
     from graspnet_planar.visualize import draw_planar_grasps
 
+    if out_path is None and mcap_path is None:
+        raise click.UsageError("pass --out PNG, --mcap OUT.mcap, or both")
     cameras = [camera] if camera else ["realsense", "kinect"]
     found = [Path(shards) / shard_name(scene, c) for c in cameras if (Path(shards) / shard_name(scene, c)).exists()]
     if not found:
@@ -280,10 +292,16 @@ def show(shards: str, scene: int, view: int, camera: str | None, out_path: str, 
         if view not in reader.view_ids():
             raise SourceDataError(f"{found[0]}: no view {view}; views: {reader.view_ids()}")
         v = reader.read_view(view)
-    image = draw_planar_grasps(v.rgb(), v.grasps, max_grasps=max_grasps or None)
-    Image.fromarray(image).save(out_path)
-    drawn = min(len(v.grasps), max_grasps or len(v.grasps))
-    click.echo(f"wrote {out_path}: scene {scene} view {view}, {len(v.grasps)} grasps ({drawn} drawn)")
+    if out_path is not None:
+        image = draw_planar_grasps(v.rgb(), v.grasps, max_grasps=max_grasps or None)
+        Image.fromarray(image).save(out_path)
+        drawn = min(len(v.grasps), max_grasps or len(v.grasps))
+        click.echo(f"wrote {out_path}: scene {scene} view {view}, {len(v.grasps)} grasps ({drawn} drawn)")
+    if mcap_path is not None:
+        from graspnet_planar.shards.foxglove import write_view_file
+
+        write_view_file(mcap_path, v)
+        click.echo(f"wrote {mcap_path}: scene {scene} view {view}, {len(v.grasps)} grasps (open it in Foxglove)")
 
 
 if __name__ == "__main__":

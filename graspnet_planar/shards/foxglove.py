@@ -22,14 +22,20 @@ The protobuf packages are imported when a builder runs, never at import time.
 
 from __future__ import annotations
 
+import contextlib
+import json
+import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from graspnet_planar.camera import CameraIntrinsics
+from graspnet_planar.errors import GraspnetPlanarError, OutputError
 from graspnet_planar.grasps import Grasps6D, PlanarGrasps
 from graspnet_planar.gripper import GripperSpec
+from graspnet_planar.shards.view import ShardView
 
 __all__ = [
     "ANNOTATION_PIXEL_OFFSET",
@@ -37,14 +43,17 @@ __all__ = [
     "GRIPPER_PARTS",
     "TABLE_FRAME",
     "VIEW_PERIOD_NS",
+    "FoxgloveFile",
     "camera_calibration",
     "compressed_image",
+    "drawn_messages",
     "frame_transforms",
     "gripper_scene_update",
     "object_frame",
     "raw_depth_image",
     "rectangle_annotations",
     "view_log_time",
+    "write_view_file",
 ]
 
 #: Log time between two consecutive view ids, nanoseconds (one second: Foxglove plays a view per second).
@@ -377,3 +386,140 @@ def gripper_scene_update(
         body = common + b"\x1a" + _varint(len(name)) + name + extra + cube_rows[i].tobytes()
         entities.append(b"\x12" + _varint(len(body)) + body)
     return head.SerializeToString() + b"".join(entities)
+
+
+# ----------------------------------------------------------------------------- a view's drawings, viewer files
+def drawn_messages(view: ShardView, gripper: GripperSpec | None = None) -> dict[str, bytes]:
+    """Serialised calibration, transforms, rectangle annotations and grippers of a shard view (the
+    channels of :data:`graspnet_planar.shards.view.DRAWN_TOPICS`), label colours by score."""
+    from graspnet_planar.conversions import planar_to_grasps6d
+    from graspnet_planar.visualize import score_colors
+
+    grasps = view.grasps
+    return {
+        "/camera_calibration": camera_calibration(view.intrinsics, view.view).SerializeToString(),
+        "/tf": frame_transforms(view.camera_pose, view.object_ids, view.object_poses, view.view).SerializeToString(),
+        "/grasps/annotations": rectangle_annotations(grasps, view.view),
+        "/grasps/grippers": gripper_scene_update(
+            planar_to_grasps6d(grasps, view.intrinsics), view.view, score_colors(grasps.score), gripper=gripper
+        ),
+    }
+
+
+class FoxgloveFile:
+    """An MCAP file of ``foxglove.*`` (and JSON-schema) messages for looking at, written atomically.
+
+    Not a shard: no shard metadata, one chunk per :meth:`write` batch. Channels are registered on first
+    use, with the protobuf schema of their message type (``mcap_protobuf.schema.register_schema``).
+
+    Parameters
+    ----------
+    path : path-like
+        The file; bytes go to ``<path>.tmp`` and are renamed on :meth:`close`.
+    metadata : dict of str to str, optional
+        A ``graspnet_planar.viewer`` metadata record (what the file shows).
+    """
+
+    def __init__(self, path: str | os.PathLike[str], metadata: dict[str, str] | None = None) -> None:
+        from mcap.writer import CompressionType, Writer
+
+        from graspnet_planar import __version__
+
+        self.path = Path(path)
+        self.tmp_path = self.path.with_name(self.path.name + ".tmp")
+        try:
+            self._file: Any = open(self.tmp_path, "wb")
+        except OSError as exc:
+            raise OutputError(f"{self.tmp_path}: cannot write ({exc.strerror or exc})") from exc
+        self._writer = Writer(self._file, chunk_size=32 * 2**20, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library=f"graspnet-planar/{__version__}")
+        if metadata:
+            self._writer.add_metadata("graspnet_planar.viewer", metadata)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, str]] = {}
+
+    def __enter__(self) -> FoxgloveFile:
+        return self
+
+    def __exit__(self, exc_type: object, *rest: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    def _channel(self, topic: str, type_name: str) -> int:
+        if topic in self._channels:
+            channel, known = self._channels[topic]
+            if known != type_name:
+                raise GraspnetPlanarError(f"{self.path}: topic {topic} holds {known}, not {type_name}")
+            return channel
+        if not type_name.startswith("foxglove."):
+            raise GraspnetPlanarError(f"{self.path}: {type_name} is not a foxglove.* type (JSON: use write_json)")
+        if type_name not in self._schemas:
+            from mcap_protobuf.schema import register_schema
+
+            from graspnet_planar.shards.view import foxglove_class
+
+            self._schemas[type_name] = register_schema(self._writer, foxglove_class(type_name))
+        channel = self._writer.register_channel(topic, "protobuf", self._schemas[type_name], {})
+        self._channels[topic] = (channel, type_name)
+        return channel
+
+    def write(self, topic: str, type_name: str, data: bytes | Any, log_time: int) -> None:
+        """Log one message: ``data`` is a protobuf message or its serialised bytes of ``type_name``."""
+        payload = data if isinstance(data, bytes) else data.SerializeToString()
+        channel = self._channel(topic, type_name)
+        self._writer.add_message(channel, log_time=log_time, publish_time=log_time, sequence=0, data=payload)
+
+    def write_json(self, topic: str, schema: dict[str, Any], value: dict[str, Any], log_time: int) -> None:
+        """Log one JSON message on a ``jsonschema`` channel (registered with ``schema`` on first use)."""
+        if topic not in self._channels:
+            title = str(schema.get("title", topic))
+            schema_id = self._writer.register_schema(title, "jsonschema", json.dumps(schema).encode())
+            self._channels[topic] = (self._writer.register_channel(topic, "json", schema_id, {}), f"json:{title}")
+        channel = self._channels[topic][0]
+        data = json.dumps(value, allow_nan=False).encode()
+        self._writer.add_message(channel, log_time=log_time, publish_time=log_time, sequence=0, data=data)
+
+    def flush(self) -> None:
+        """Close the current chunk."""
+        self._writer.flush()
+
+    def close(self) -> Path:
+        """Finish, fsync and rename the file into place; returns its path."""
+        if self._file is None:
+            return self.path
+        try:
+            self._writer.finish()
+            self._file.flush()
+            os.fsync(self._file.fileno())
+            self._file.close()
+            self._file = None
+            os.replace(self.tmp_path, self.path)
+        except OSError as exc:
+            self.abort()
+            raise OutputError(f"{self.tmp_path}: cannot finish ({exc.strerror or exc})") from exc
+        return self.path
+
+    def abort(self) -> None:
+        """Discard the file."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(self.tmp_path)
+
+
+def write_view_file(path: str | os.PathLike[str], view: ShardView) -> Path:
+    """A Foxglove file of one shard view: ``/rgb`` (CompressedImage), ``/depth`` (RawImage 16UC1, which
+    Foxglove colour-maps), and the drawn channels of a schema-2 shard, at log time ``view × 1 s``."""
+    t = view_log_time(view.view)
+    meta = {"scene": str(view.scene), "camera": view.camera, "view": str(view.view), "what": "shard view"}
+    with FoxgloveFile(path, meta) as out:
+        out.write("/rgb", "foxglove.CompressedImage", compressed_image(view.rgb_png, view.view), t)
+        out.write("/depth", "foxglove.RawImage", raw_depth_image(view.depth(), view.view), t)
+        types = {"/camera_calibration": "foxglove.CameraCalibration", "/tf": "foxglove.FrameTransforms"}
+        types |= {"/grasps/annotations": "foxglove.ImageAnnotations", "/grasps/grippers": "foxglove.SceneUpdate"}
+        for topic, data in drawn_messages(view).items():
+            out.write(topic, types[topic], data, t)
+    return Path(path)

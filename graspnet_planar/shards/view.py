@@ -314,19 +314,11 @@ def encode_view(view: ShardView, version: int = SCHEMA_VERSION) -> dict[str, byt
         out["/rgb"] = view.rgb_png
         out["/depth"] = view.depth_png
         return out
-    from graspnet_planar.conversions import planar_to_grasps6d
     from graspnet_planar.shards import foxglove
-    from graspnet_planar.visualize import score_colors
 
     out["/rgb"] = foxglove.compressed_image(view.rgb_png, view.view).SerializeToString()
     out["/depth"] = foxglove.compressed_image(view.depth_png, view.view).SerializeToString()
-    out["/camera_calibration"] = foxglove.camera_calibration(k, view.view).SerializeToString()
-    out["/tf"] = foxglove.frame_transforms(
-        view.camera_pose, view.object_ids, view.object_poses, view.view
-    ).SerializeToString()
-    out["/grasps/annotations"] = foxglove.rectangle_annotations(view.grasps, view.view)
-    grippers = planar_to_grasps6d(view.grasps, k)
-    out["/grasps/grippers"] = foxglove.gripper_scene_update(grippers, view.view, score_colors(view.grasps.score))
+    out.update(foxglove.drawn_messages(view))
     return out
 
 

@@ -499,3 +499,40 @@ def test_the_schema_1_writer_path_and_the_manifest_versions(tmp_path: Path, view
     assert len(problems) == 1 and "schema_version='2', the manifest says 1" in problems[0]
     with pytest.raises(GraspnetPlanarError, match="schema version must be one of"):
         ShardWriter(tmp_path / "x.mcap", scene=1, camera=CAMERA, metadata={"config_hash": "h"}, schema_version=3)
+
+
+# ----------------------------------------------------------------------------- graspnet-planar show --mcap
+def test_show_writes_a_foxglove_file_of_one_view(tmp_path: Path, views: list[ShardView]) -> None:
+    from click.testing import CliRunner
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    from graspnet_planar.cli import main
+
+    write(tmp_path, views)
+    out = tmp_path / "view7.mcap"
+    args = ["show", str(tmp_path), "--scene", str(SCENE), "--view", "7"]
+    res = CliRunner().invoke(main, [*args, "--mcap", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "view7.mcap" in res.output and not (tmp_path / "view7.mcap.tmp").exists()
+    factory, got, types = DecoderFactory(), {}, {}
+    with open(out, "rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        for schema, channel, message in reader.iter_messages():
+            assert message.log_time == 7 * SECOND and channel.topic not in got
+            decoder = factory.decoder_for(channel.message_encoding, schema)
+            assert decoder is not None
+            got[channel.topic], types[channel.topic] = decoder(message.data), schema.name
+    assert meta["graspnet_planar.viewer"] == {"scene": "3", "camera": CAMERA, "view": "7", "what": "shard view"}
+    assert types == {**FOXGLOVE_TYPES, "/depth": "foxglove.RawImage"}
+    view = views[2]
+    depth = got["/depth"]
+    assert (depth.encoding, depth.width, depth.height, depth.step, depth.frame_id) == ("16UC1", 64, 48, 128, "camera")
+    stored = np.asarray(Image.open(io.BytesIO(view.depth_png)))
+    np.testing.assert_array_equal(np.frombuffer(depth.data, "<u2").reshape(48, 64), stored)
+    assert got["/rgb"].data == view.rgb_png
+    assert len(got["/grasps/annotations"].points) == 2 * len(view.grasps) == 8
+    assert [e.id for e in got["/grasps/grippers"].entities] == [f"grasp_{i}" for i in range(4)]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 2 and "--mcap" in res.output
