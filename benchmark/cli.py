@@ -102,8 +102,13 @@ bench.add_command(validate_command)
 @click.option("--jobs", "-j", default=1, show_default=True, help="Scenes scored in parallel.")
 @click.option("--executor", type=click.Choice(["local", "dask"]), default="local", show_default=True)
 @click.option("--scheduler", default=None, help="Dask scheduler address (default: a LocalCluster on 127.0.0.1).")
+@click.option("--explain", "explain_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write a Foxglove file: each scored view with the grasps coloured by verdict.")  # fmt: skip
+@click.option("--explain-shards", type=click.Path(exists=True, file_okay=False, path_type=Path), default=None,
+              help="Shard folder whose labels --explain draws beside the submission.")  # fmt: skip
 def score_command(root: Path, camera: str, split: str | None, scenes: str | None, pred: Path, protocol_name: str,
-                  json_path: Path | None, jobs: int, executor: str, scheduler: str | None) -> None:  # fmt: skip
+                  json_path: Path | None, jobs: int, executor: str, scheduler: str | None,
+                  explain_path: Path | None, explain_shards: Path | None) -> None:  # fmt: skip
     """Validate and score a submission with the GraspNet AP protocol; print Table II, write the report."""
     from tqdm import tqdm
 
@@ -139,6 +144,14 @@ def score_command(root: Path, camera: str, split: str | None, scenes: str | None
         f"AP {100 * res['AP']:.2f}  AP0.8 {100 * res.get('AP0.8', 0):.2f}  AP0.4 {100 * res.get('AP0.4', 0):.2f}  "
         f"({res['views']} views, protocol {protocol.name})" + (f"; report: {json_path}" if json_path else "")
     )
+    if explain_path is not None:
+        from benchmark.explain import write_explanation
+
+        with tqdm(total=res["views"], desc="explain", unit="view") as bar:
+            totals = write_explanation(root, pred, explain_path, camera=camera, scenes=ids, protocol=protocol,
+                                       shards=explain_shards, on_view=bar.update)  # fmt: skip
+        verdicts = ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in totals.items() if k != "views" and v)
+        click.echo(f"explanation: {explain_path} ({totals['views']} views; {verdicts}); open it in Foxglove")
 
 
 @click.command("leaderboard")

@@ -629,6 +629,10 @@ class ViewEvaluation:
         The grasps NMS kept, as input indices, in NMS order.
     nms_object_index : (k,) int64
         The object each of them was assigned to (position in ``object_ids``).
+    reachable : (m,) bool
+        The evaluated grasp's gripper reaches its object's crop box; False means no scene point is
+        near it (graspnetAPI counts such a grasp as empty). Read only by explanations
+        (:mod:`benchmark.explain`); no score depends on it.
     """
 
     precision: _FloatArray
@@ -641,6 +645,7 @@ class ViewEvaluation:
     friction_coefficient: _FloatArray
     nms_index: _IntArray
     nms_object_index: _IntArray
+    reachable: npt.NDArray[np.bool_]
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
@@ -668,6 +673,7 @@ class ViewEvaluation:
             friction_coefficient=np.zeros(0),
             nms_index=z.copy(),
             nms_object_index=z.copy(),
+            reachable=np.zeros(0, dtype=bool),
         )
 
 
@@ -914,7 +920,7 @@ def evaluate_view(
                 centers, axes = _dexnet_frame(subset.rotation[ok], subset.translation[ok], subset.depth[ok], poses[i])
                 contacts = gt.contact_finders[i].find_contacts(centers, axes, subset.width[ok])
                 friction[ok] = friction_grid_score(contacts, protocol.friction_coefficients)
-        parts.append((members, np.full(members.size, i, dtype=np.int64), collision, empty, friction))
+        parts.append((members, np.full(members.size, i, dtype=np.int64), collision, empty, friction, reachable))
 
     # 8. scene-level ranking and precision
     grasp_index = np.concatenate([p[0] for p in parts])
@@ -922,6 +928,7 @@ def evaluate_view(
     collision = np.concatenate([p[2] for p in parts])
     empty = np.concatenate([p[3] for p in parts])
     friction = np.concatenate([p[4] for p in parts])
+    reachable_all = np.concatenate([p[5] for p in parts])
     ranked_score = score[grasp_index]
     rank = np.argsort(-ranked_score)  # eval_scene: np.argsort(-grasp_confidence)
     friction = friction[rank]
@@ -936,6 +943,7 @@ def evaluate_view(
         friction_coefficient=friction,
         nms_index=kept,
         nms_object_index=assigned,
+        reachable=reachable_all[rank],
     )
 
 

@@ -291,7 +291,7 @@ def rectangle_annotations(
     colors : (n, 3) uint8, optional
         Per-grasp colours; default :func:`graspnet_planar.visualize.score_colors` of the scores.
     texts : list of str, optional
-        One label per grasp, drawn at its centre (used by the score explanation).
+        One label per grasp, drawn at its centre (used by the score explanation); empty ones are skipped.
     """
     from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
     from foxglove_schemas_protobuf.Point2_pb2 import Point2
@@ -308,6 +308,7 @@ def rectangle_annotations(
         labels = [
             TextAnnotation(position=Point2(x=x, y=y), text=t, font_size=12.0, text_color=c)
             for (x, y), t, c in zip(centre.tolist(), texts, _rgba(rgb), strict=True)
+            if t
         ]
     head = ImageAnnotations(timestamp=_timestamp(view), texts=labels).SerializeToString()
     if n == 0:
