@@ -139,6 +139,26 @@ for version in (1, 2):
     print("    raw message bytes per view: " + ", ".join(f"{t} {b / 1e3:.1f} kB" for t, b in channels.items()))
 (b1, w1, r1), (b2, w2, r2) = by_schema[1], by_schema[2]
 print(f"  ratios schema 2 / schema 1: bytes {b2 / b1:.3f}, write {w2 / w1:.2f}, read {r2 / r1:.2f}")
+
+# a full-density view (the label pipeline's median: 46,225 labels) drawn with the default limit and in full
+dense = ShardView(0, "realsense", 0, views[0].rgb_png, views[0].depth_png, K, np.eye(4), np.arange(10),
+                  np.tile(np.eye(4), (10, 1, 1)), grasps(46225))  # fmt: skip
+for label, kwargs in (("schema 1", {"schema_version": 1}), ("schema 2, best 2000 drawn", {}),
+                      ("schema 2, all drawn", {"max_drawn_grasps": None})):  # fmt: skip
+    q = tmp / f"dense_{len(list(tmp.iterdir()))}" / shard_name(0, "realsense")
+    q.parent.mkdir()
+
+    def write_dense(q=q, kwargs=kwargs):
+        with ShardWriter(q, scene=0, camera="realsense", metadata={"config_hash": "x"}, **kwargs) as w:
+            w.write_view(dense)
+
+    tw = median(write_dense, reps=3)
+    with ShardReader(q) as r:
+        tr = median(lambda r=r: r.read_view(0), reps=3)
+    print(
+        f"  46,225 labels, {label:26s}: {q.stat().st_size / 1e6:.2f} MB, "
+        f"write {tw * 1e3:.0f} ms, read {tr * 1e3:.0f} ms"
+    )
 if os.environ.get("SCHEMAS_ONLY"):
     raise SystemExit(0)
 

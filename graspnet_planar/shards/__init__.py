@@ -2,9 +2,12 @@
 
 A shard holds, per view, the RGB and depth PNG files as they are on disk, the intrinsics, the
 camera pose, the objects and their poses, and the planar grasp labels as raw little-endian arrays;
-``docs/shards.md`` specifies the layout well enough to decode it with the ``mcap`` library and numpy
-alone. Writes are atomic (temp file, fsync, rename). The ``mcap`` dependency (extra ``shards``) is
-imported only when a shard is written or read.
+schema 2 (written today) wraps the PNGs in ``foxglove.CompressedImage`` messages and adds the
+calibration, the transforms, the rectangles and the grippers as ``foxglove.*`` protobuf messages
+(:mod:`graspnet_planar.shards.foxglove`), so Foxglove shows a shard. ``docs/shards.md`` specifies
+both layouts well enough to decode them with the ``mcap`` library, numpy and
+``mcap-protobuf-support``. Writes are atomic (temp file, fsync, rename). The dependencies (extra
+``shards``) are imported only when a shard is written or read.
 
 >>> with ShardWriter(out / shard_name(100, "realsense"), scene=100, camera="realsense",
 ...                  metadata={"config_hash": h}) as w:       # doctest: +SKIP
@@ -16,10 +19,11 @@ imported only when a shard is written or read.
 
 from graspnet_planar.shards.manifest import MANIFEST_NAME, read_manifest, verify_shards, write_manifest
 from graspnet_planar.shards.shard import RECORD_SIZE_LIMIT, ShardReader, ShardSummary, ShardWriter, sha256_file
-from graspnet_planar.shards.view import SCHEMA_VERSION, ShardView, shard_name
+from graspnet_planar.shards.view import READABLE_SCHEMA_VERSIONS, SCHEMA_VERSION, ShardView, shard_name
 
 __all__ = [
     "MANIFEST_NAME",
+    "READABLE_SCHEMA_VERSIONS",
     "RECORD_SIZE_LIMIT",
     "SCHEMA_VERSION",
     "ShardReader",

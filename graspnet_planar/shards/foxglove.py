@@ -35,11 +35,12 @@ from graspnet_planar.camera import CameraIntrinsics
 from graspnet_planar.errors import GraspnetPlanarError, OutputError
 from graspnet_planar.grasps import Grasps6D, PlanarGrasps
 from graspnet_planar.gripper import GripperSpec
-from graspnet_planar.shards.view import ShardView
+from graspnet_planar.shards.view import DRAWN_GRASPS, ShardView
 
 __all__ = [
     "ANNOTATION_PIXEL_OFFSET",
     "CAMERA_FRAME",
+    "DRAWN_GRASPS",
     "GRIPPER_PARTS",
     "TABLE_FRAME",
     "VIEW_PERIOD_NS",
@@ -47,6 +48,7 @@ __all__ = [
     "camera_calibration",
     "compressed_image",
     "drawn_messages",
+    "drawn_rows",
     "frame_transforms",
     "gripper_scene_update",
     "object_frame",
@@ -328,6 +330,7 @@ def gripper_scene_update(
     *,
     gripper: GripperSpec | None = None,
     prefix: str = "grasp",
+    numbers: npt.ArrayLike | None = None,
     metadata: list[dict[str, str]] | None = None,
     alpha: float = 0.6,
 ) -> bytes:
@@ -335,8 +338,8 @@ def gripper_scene_update(
 
     The cubes are :meth:`GripperSpec.boxes` (for the grasps' widths and depths) placed by each
     grasp's rotation and translation, in the grasps' frame (``camera``). The update first deletes
-    every entity of the previous view, then adds one entity ``<prefix>_<i>`` per grasp ``i`` (label
-    order) holding the three cubes.
+    every entity of the previous view, then adds one entity ``<prefix>_<number>`` per grasp (``number``
+    = its position, or ``numbers[i]``) holding the three cubes.
 
     Parameters
     ----------
@@ -347,6 +350,8 @@ def gripper_scene_update(
         Per-grasp colours (alpha ``alpha``).
     gripper : GripperSpec, optional
         The gripper drawn; default ``GripperSpec()``.
+    numbers : (n,) int, optional
+        Entity numbers (e.g. label rows); default ``0 … n−1``.
     metadata : list of dict, optional
         Per-grasp key/values, shown when an entity is selected.
     """
@@ -375,34 +380,51 @@ def gripper_scene_update(
         cubes.append(_embedded(8, np.concatenate([pose, extent, color], axis=1)))
     cube_rows = np.ascontiguousarray(np.concatenate(cubes, axis=1))
     common = SceneEntity(timestamp=stamp, frame_id=CAMERA_FRAME).SerializeToString()
+    ids = range(n) if numbers is None else np.asarray(numbers, dtype=np.int64).reshape(n).tolist()
     entities = []
-    for i in range(n):
+    for i, number in enumerate(ids):
         extra = b""
         if metadata is not None:
             extra = b"".join(
                 b"\x32" + _varint(len(kv)) + kv
                 for kv in (KeyValuePair(key=k, value=v).SerializeToString() for k, v in metadata[i].items())
             )
-        name = f"{prefix}_{i}".encode()
+        name = f"{prefix}_{number}".encode()
         body = common + b"\x1a" + _varint(len(name)) + name + extra + cube_rows[i].tobytes()
         entities.append(b"\x12" + _varint(len(body)) + body)
     return head.SerializeToString() + b"".join(entities)
 
 
 # ----------------------------------------------------------------------------- a view's drawings, viewer files
-def drawn_messages(view: ShardView, gripper: GripperSpec | None = None) -> dict[str, bytes]:
+def drawn_rows(score: npt.ArrayLike, max_grasps: int | None) -> npt.NDArray[np.int64]:
+    """The label rows a view draws: all, or the ``max_grasps`` best scores (ties: lower row first), in row order."""
+    s = np.asarray(score, dtype=np.float64).reshape(-1)
+    if max_grasps is None or len(s) <= max_grasps:
+        return np.arange(len(s), dtype=np.int64)
+    return np.sort(np.argsort(-s, kind="stable")[:max_grasps]).astype(np.int64)
+
+
+def drawn_messages(
+    view: ShardView, gripper: GripperSpec | None = None, max_grasps: int | None = DRAWN_GRASPS
+) -> dict[str, bytes]:
     """Serialised calibration, transforms, rectangle annotations and grippers of a shard view (the
-    channels of :data:`graspnet_planar.shards.view.DRAWN_TOPICS`), label colours by score."""
+    channels of :data:`graspnet_planar.shards.view.DRAWN_TOPICS`), label colours by score; the
+    rectangles and grippers are those of :func:`drawn_rows` (entity ``grasp_<row>``)."""
     from graspnet_planar.conversions import planar_to_grasps6d
     from graspnet_planar.visualize import score_colors
 
-    grasps = view.grasps
+    rows = drawn_rows(view.grasps.score, max_grasps)
+    grasps = view.grasps[rows]
     return {
         "/camera_calibration": camera_calibration(view.intrinsics, view.view).SerializeToString(),
         "/tf": frame_transforms(view.camera_pose, view.object_ids, view.object_poses, view.view).SerializeToString(),
         "/grasps/annotations": rectangle_annotations(grasps, view.view),
         "/grasps/grippers": gripper_scene_update(
-            planar_to_grasps6d(grasps, view.intrinsics), view.view, score_colors(grasps.score), gripper=gripper
+            planar_to_grasps6d(grasps, view.intrinsics),
+            view.view,
+            score_colors(grasps.score),
+            gripper=gripper,
+            numbers=rows,
         ),
     }
 

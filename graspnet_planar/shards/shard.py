@@ -23,6 +23,7 @@ from graspnet_planar.shards.view import (
     ARRAY_TOPICS,
     CAMERA_INFO_SCHEMA,
     CAMERA_INFO_TOPIC,
+    DRAWN_GRASPS,
     DRAWN_TOPICS,
     FOXGLOVE_TOPICS,
     PROTOBUF_ENCODING,
@@ -154,6 +155,10 @@ class ShardWriter:
     schema_version : int, optional
         Layout to write: :data:`SCHEMA_VERSION` (2, Foxglove messages) by default; 1 writes the
         previous layout (for tools and benchmarks that compare the two).
+    max_drawn_grasps : int or None
+        Schema 2: each view's annotations and grippers show its best-scored ``max_drawn_grasps``
+        labels (:data:`DRAWN_GRASPS` by default; None = all); recorded in those channels' metadata.
+        The label arrays always hold every label.
     """
 
     def __init__(
@@ -164,6 +169,7 @@ class ShardWriter:
         camera: str,
         metadata: dict[str, str],
         schema_version: int | None = None,
+        max_drawn_grasps: int | None = DRAWN_GRASPS,
     ) -> None:
         from mcap.writer import CompressionType, Writer
 
@@ -180,6 +186,9 @@ class ShardWriter:
         if clash:
             raise ConfigError(f"{self.path}: shard metadata keys {clash} are reserved for the writer")
         self.schema_version = SCHEMA_VERSION if schema_version is None else check_schema_version(schema_version)
+        if max_drawn_grasps is not None and (isinstance(max_drawn_grasps, bool) or int(max_drawn_grasps) < 0):
+            raise ConfigError(f"{self.path}: max_drawn_grasps must be a non-negative int or None")
+        self.max_drawn_grasps = None if max_drawn_grasps is None else int(max_drawn_grasps)
         self.tmp_path = self.path.with_name(self.path.name + ".tmp")
         self.summary: ShardSummary | None = None
         self._view_ids: list[int] = []
@@ -216,11 +225,11 @@ class ShardWriter:
             self._topics = TOPICS_BY_VERSION[self.schema_version]
             self._channels: dict[str, int] = {}
             for topic in self._topics:
+                channel_md = channel_metadata(topic, self.schema_version)
+                if topic in ("/grasps/annotations", "/grasps/grippers"):
+                    channel_md["drawn_grasps"] = "all" if self.max_drawn_grasps is None else str(self.max_drawn_grasps)
                 self._channels[topic] = self._writer.register_channel(
-                    topic,
-                    topic_encoding(topic, self.schema_version),
-                    schemas.get(topic, 0),
-                    channel_metadata(topic, self.schema_version),
+                    topic, topic_encoding(topic, self.schema_version), schemas.get(topic, 0), channel_md
                 )
         except BaseException:
             self.abort()
@@ -251,7 +260,7 @@ class ShardWriter:
                 f"{self.path}: views must be written in ascending order; "
                 f"got view {view.view} after {self._view_ids[-1]}"
             )
-        messages = encode_view(view, self.schema_version)
+        messages = encode_view(view, self.schema_version, self.max_drawn_grasps)
         size = sum(len(m) for m in messages.values())
         if size > MAX_VIEW_BYTES:
             raise GraspnetPlanarError(f"{self.path}: view {view.view} is {size} bytes, over the {MAX_VIEW_BYTES} limit")

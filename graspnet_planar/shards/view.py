@@ -82,13 +82,17 @@ FOXGLOVE_TOPICS: dict[str, tuple[str, dict[str, str]]] = {
     ),
     "/grasps/annotations": (
         "foxglove.ImageAnnotations",
-        {"description": "per grasp, in label order: outline (LINE_LOOP) and jaws (LINE_LIST), coloured by score"},
+        {"description": "per drawn grasp, in row order: outline (LINE_LOOP) and jaws (LINE_LIST), coloured by score"},
     ),
     "/grasps/grippers": (
         "foxglove.SceneUpdate",
-        {"description": "per grasp, entity grasp_<row>: GripperSpec() fingers and palm as cubes, coloured by score"},
+        {"description": "per drawn grasp, entity grasp_<row>: GripperSpec() fingers and palm as cubes, by score"},
     ),
 }
+#: Default number of labels a schema-2 view draws (annotations and grippers): its best-scored ones
+#: (:func:`graspnet_planar.shards.foxglove.drawn_rows`). A full-density view holds ~46k labels; drawing
+#: them all would add ~8.5 MB and ~0.6 s per view.
+DRAWN_GRASPS = 2000
 #: Schema 2's channels drawn from the others: written in a view's second chunk, which readers of the
 #: values (ShardReader) never decompress; Foxglove reads both.
 DRAWN_TOPICS = ("/camera_calibration", "/tf", "/grasps/annotations", "/grasps/grippers")
@@ -286,8 +290,11 @@ def channel_metadata(topic: str, version: int = SCHEMA_VERSION) -> dict[str, str
     return {"dtype": dtype, "shape": json.dumps(list(shape)), "order": "C", **extra}
 
 
-def encode_view(view: ShardView, version: int = SCHEMA_VERSION) -> dict[str, bytes]:
-    """``{topic: message bytes}`` of one view in schema ``version``."""
+def encode_view(
+    view: ShardView, version: int = SCHEMA_VERSION, max_drawn_grasps: int | None = DRAWN_GRASPS
+) -> dict[str, bytes]:
+    """``{topic: message bytes}`` of one view in schema ``version`` (schema 2 draws the
+    ``max_drawn_grasps`` best-scored labels, all if None)."""
     k = view.intrinsics
     info = {
         "fx": float(k.fx),
@@ -318,7 +325,7 @@ def encode_view(view: ShardView, version: int = SCHEMA_VERSION) -> dict[str, byt
 
     out["/rgb"] = foxglove.compressed_image(view.rgb_png, view.view).SerializeToString()
     out["/depth"] = foxglove.compressed_image(view.depth_png, view.view).SerializeToString()
-    out.update(foxglove.drawn_messages(view))
+    out.update(foxglove.drawn_messages(view, max_grasps=max_drawn_grasps))
     return out
 
 

@@ -536,3 +536,38 @@ def test_show_writes_a_foxglove_file_of_one_view(tmp_path: Path, views: list[Sha
     assert [e.id for e in got["/grasps/grippers"].entities] == [f"grasp_{i}" for i in range(4)]
     res = CliRunner().invoke(main, args)
     assert res.exit_code == 2 and "--mcap" in res.output
+
+
+def test_a_view_draws_its_best_labels_up_to_the_limit(tmp_path: Path, rng: np.random.Generator) -> None:
+    """max_drawn_grasps: the best-scored rows (ties: lower row first), drawn in row order as grasp_<row>;
+    the arrays keep every label."""
+    from mcap.reader import make_reader
+
+    view = make_view(rng, 1, 30, 1)
+    scores = np.round(rng.uniform(0, 1, 30), 1)  # many ties
+    view = ShardView(
+        **{**{k: getattr(view, k) for k in view.__dataclass_fields__}, "grasps": view.grasps.replace(score=scores)}
+    )
+    want = sorted(sorted(range(30), key=lambda r: (-scores[r], r))[:7])  # the slow obvious way
+    for limit, rows in ((7, want), (None, list(range(30))), (0, [])):
+        out = tmp_path / str(limit)
+        out.mkdir()
+        with ShardWriter(out / shard_name(SCENE, CAMERA), scene=SCENE, camera=CAMERA, metadata={"config_hash": "h"},
+                         max_drawn_grasps=limit) as writer:  # fmt: skip
+            writer.write_view(view)
+        _, decoded, _ = decode_shard(out / shard_name(SCENE, CAMERA))
+        msgs = decoded[1]
+        assert len(msgs["/grasps/float"]) == 30
+        assert [e.id for e in msgs["/grasps/grippers"].entities] == [f"grasp_{r}" for r in rows]
+        ann = msgs["/grasps/annotations"].points
+        assert len(ann) == 2 * len(rows)
+        g = view.grasps
+        for j, r in enumerate(rows):
+            got = np.array([[p.x, p.y] for p in ann[2 * j].points]) - 0.5
+            np.testing.assert_allclose(got, label_corners(g.u[r], g.v[r], g.w[r], g.h[r], g.theta[r]), atol=1e-9)
+        with open(out / shard_name(SCENE, CAMERA), "rb") as f:
+            channels = make_reader(f).get_summary().channels.values()  # type: ignore[union-attr]
+            drawn = {c.topic: c.metadata.get("drawn_grasps") for c in channels if c.topic.startswith("/grasps/")}
+        expected = "all" if limit is None else str(limit)
+        assert drawn == {"/grasps/float": None, "/grasps/int": None, "/grasps/annotations": expected,
+                         "/grasps/grippers": expected}  # fmt: skip
