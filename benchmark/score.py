@@ -9,7 +9,7 @@ protocol's limit. Nothing is scored before the whole submission validates.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, as_completed
 from pathlib import Path
 from typing import Any
@@ -19,9 +19,10 @@ import numpy.typing as npt
 
 from benchmark.protocol import Protocol
 from benchmark.report import build_report
-from benchmark.submission import Submission, to_grasps6d, validate
+from benchmark.submission import FORMATS, Submission, to_grasps6d, validate
 from graspnet_planar.errors import SubmissionError
 from graspnet_planar.geometry.views import camera_tilt_deg
+from graspnet_planar.grasps import Grasps6D
 from graspnet_planar.sources.graspnet import GraspNetDataset
 
 __all__ = ["score_scene", "score_submission", "scored_views"]
@@ -36,6 +37,24 @@ def scored_views(dataset: GraspNetDataset, scene: int, camera: str, protocol: Pr
     return [v for v in views if tilt[v] < protocol.max_view_tilt_deg]
 
 
+def scene_view_grasps(
+    dataset: GraspNetDataset, submission: Submission, scene: int, camera: str, protocol: Protocol
+) -> Iterator[tuple[int, npt.NDArray[Any], Grasps6D]]:
+    """``(view, rows, grasps)`` for each scored view of a scene: the rows as stored and the camera-frame
+    6-DoF grasps the evaluator scores (the one place a submission's rows become grasps to score)."""
+    fmt = submission.format
+    if fmt is None:  # validation refuses such a submission before scoring starts
+        raise SubmissionError(f"{submission.path}: submission.json names no known format")
+    intrinsics = dataset.intrinsics(scene, camera)
+    for view in scored_views(dataset, scene, camera, protocol):
+        rows = submission.load_view(scene, camera, view)
+        depth = dataset.depth(scene, camera, view) if FORMATS[fmt].needs_depth_image else None
+        grasps = to_grasps6d(
+            rows, fmt, camera_intrinsics=intrinsics, depth_image=depth, grasp_depth=protocol.grasp_depth
+        )
+        yield view, rows, grasps
+
+
 def score_scene(
     root: str, pred: str, scene: int, camera: str, protocol: Protocol
 ) -> dict[int, npt.NDArray[np.float64]]:
@@ -44,21 +63,11 @@ def score_scene(
 
     dataset = GraspNetDataset(Path(root))
     gt = SceneGroundTruth.load(dataset, scene, camera, protocol)
-    intrinsics = dataset.intrinsics(scene, camera)
-    out = {}
     with Submission.open(pred) as submission:
-        fmt = submission.format
-        if fmt is None:  # validation refuses such a submission before scoring starts
-            raise SubmissionError(f"{pred}: submission.json names no known format")
-        for view in scored_views(dataset, scene, camera, protocol):
-            rows = submission.load_view(scene, camera, view)
-            depth = dataset.depth(scene, camera, view) if fmt == "graspnetapi-rect" else None
-            grasps = to_grasps6d(
-                rows, fmt, camera_intrinsics=intrinsics, depth_image=depth,
-                grasp_depth=protocol.grasp_depth,
-            )  # fmt: skip
-            out[view] = evaluate_view(grasps, gt, view, protocol, stored_dtype=rows.dtype).precision
-    return out
+        return {
+            view: evaluate_view(grasps, gt, view, protocol, stored_dtype=rows.dtype).precision
+            for view, rows, grasps in scene_view_grasps(dataset, submission, scene, camera, protocol)
+        }
 
 
 def score_submission(
