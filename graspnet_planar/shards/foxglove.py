@@ -240,12 +240,9 @@ def _points_annotation(
 
 
 def quaternions_xyzw(rotation: npt.ArrayLike) -> npt.NDArray[np.float64]:
-    """Unit quaternions ``(x, y, z, w)`` (Foxglove's order) of rotation matrices, vectorised.
+    """Unit quaternions ``(x, y, z, w)`` (Foxglove's order) of rotation matrices.
 
-    Each quaternion comes from the largest of ``1 + trace``, ``1 + 2R₀₀ − trace``, ... (Shepperd's
-    method), so it is accurate for every rotation; ``q`` and ``−q`` are the same rotation, and the sign
-    may differ from :func:`graspnet_planar.geometry.matrix_to_quaternion` (the slow reference it is
-    tested against).
+    :func:`graspnet_planar.geometry.matrix_to_quaternion` (the one quaternion routine), reordered.
 
     Parameters
     ----------
@@ -255,23 +252,9 @@ def quaternions_xyzw(rotation: npt.ArrayLike) -> npt.NDArray[np.float64]:
     -------
     (n, 4) float64
     """
-    r = np.asarray(rotation, dtype=np.float64).reshape(-1, 3, 3)
-    m00, m11, m22 = r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]
-    candidates = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], 1)
-    best = np.argmax(candidates, axis=1)
-    s = 2.0 * np.sqrt(np.maximum(candidates[np.arange(len(r)), best], 1e-300))  # s = 4·|largest component|
-    d21, d02, d10 = r[:, 2, 1] - r[:, 1, 2], r[:, 0, 2] - r[:, 2, 0], r[:, 1, 0] - r[:, 0, 1]
-    s01, s02, s12 = r[:, 0, 1] + r[:, 1, 0], r[:, 0, 2] + r[:, 2, 0], r[:, 1, 2] + r[:, 2, 1]
-    by_case = np.stack(
-        [
-            np.stack([d21, d02, d10, s * s / 4], 1),  # w largest
-            np.stack([s * s / 4, s01, s02, d21], 1),  # x largest
-            np.stack([s01, s * s / 4, s12, d02], 1),  # y largest
-            np.stack([s02, s12, s * s / 4, d10], 1),  # z largest
-        ]
-    )
-    q = by_case[best, np.arange(len(r))] / s[:, None]
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
+    from graspnet_planar.geometry.rotations import matrix_to_quaternion
+
+    return matrix_to_quaternion(np.asarray(rotation, dtype=np.float64).reshape(-1, 3, 3))[:, [1, 2, 3, 0]]
 
 
 def rectangle_annotations(

@@ -435,17 +435,12 @@ def test_wire_encoded_scene_update_equals_the_library_built_message(rng: np.rand
             assert abs(abs(dot) - 1) < 1e-12  # the same rotation (q and -q)
 
 
-def test_vectorised_quaternions_match_the_reference_loop(rng: np.random.Generator) -> None:
-    from graspnet_planar.geometry.rotations import matrix_to_quaternion
+def test_quaternions_are_in_foxglove_order() -> None:
+    """(x, y, z, w); the routine itself is tested against a reference loop in tests/test_geometry.py."""
     from graspnet_planar.shards.foxglove import quaternions_xyzw
 
-    half_turns = [np.diag(d) for d in ([1, -1, -1], [-1, 1, -1], [-1, -1, 1])]
-    near = [np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]]) for a in (np.pi - 1e-9, 1e-9)]
-    rotations = np.stack([np.eye(3), *half_turns, *near, *(rotation(rng) for _ in range(200))])
-    fast = quaternions_xyzw(rotations)
-    want = matrix_to_quaternion(rotations)[:, [1, 2, 3, 0]]
-    np.testing.assert_allclose(np.abs(np.sum(fast * want, axis=1)), 1.0, atol=1e-12)
-    np.testing.assert_allclose(np.linalg.norm(fast, axis=1), 1.0, atol=1e-15)
+    rz = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])  # 90° about z
+    np.testing.assert_allclose(quaternions_xyzw(rz[None]), [[0, 0, np.sqrt(0.5), np.sqrt(0.5)]], atol=1e-15)
 
 
 # ----------------------------------------------------------------------------- schema 1 still reads
