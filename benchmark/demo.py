@@ -15,7 +15,7 @@ __all__ = ["run_demo_stage"]
 
 def run_demo_stage(out: str | Path) -> Iterator[str]:
     """Yields the lines to print. Expects ``out/graspnet`` (synth) and ``out/shards`` (build)."""
-    from benchmark.ground_truth import write_label_submission
+    from benchmark.label_submission import write_label_submission
     from benchmark.protocol import GRASPNET_PLANAR_V1
     from benchmark.report import leaderboard, table_ii, write_report
     from benchmark.score import score_submission

@@ -11,16 +11,10 @@ import numpy as np
 import pytest
 from helpers import oracle_python
 
-import benchmark.evaluate as evaluate_module
-from benchmark.evaluate import (
-    SceneGroundTruth,
-    _libstdcxx_sort_descending,
-    _nearest_object,
-    evaluate_scene,
-    evaluate_view,
-    grasp_nms,
-    grasp_nms_order,
-)
+import benchmark.evaluate.nms as nms_module
+from benchmark.evaluate import SceneGroundTruth, evaluate_scene, evaluate_view, grasp_nms, grasp_nms_order
+from benchmark.evaluate.nms import _libstdcxx_sort_descending
+from benchmark.evaluate.view import _nearest_object
 from benchmark.protocol import GRASPNET_1BILLION_V1, Protocol
 from graspnet_planar.conversions import grasps6d_from_rows, grasps6d_to_rows
 from graspnet_planar.errors import ConfigError
@@ -220,7 +214,7 @@ def test_nms_matches_grasp_nms(tmp_path, rng, monkeypatch):
         suppressed.append(len(rows) - len(expected))
         np.testing.assert_array_equal(grasp_nms(grasps6d_from_rows(rows), P), expected)
     assert suppressed[1] > 0 and suppressed[2] > 0
-    monkeypatch.setattr(evaluate_module, "_MAX_PAIRS", -1)  # force the block path
+    monkeypatch.setattr(nms_module, "_MAX_PAIRS", -1)  # force the block path
     for i, rows in enumerate(cases[:3]):
         expected = np.load(tmp_path / f"out{i}.npy")[:, 16].astype(int)
         np.testing.assert_array_equal(grasp_nms(grasps6d_from_rows(rows), P), expected)
@@ -279,7 +273,7 @@ def slow_nms(grasps: Grasps6D, protocol: Protocol) -> list[int]:
 
 @pytest.mark.parametrize("max_pairs", [20_000_000, -1], ids=["all-pairs", "blocks"])
 def test_nms_matches_slow_loop(rng, monkeypatch, max_pairs):
-    monkeypatch.setattr(evaluate_module, "_MAX_PAIRS", max_pairs)
+    monkeypatch.setattr(nms_module, "_MAX_PAIRS", max_pairs)
     n = 400
     grasps = Grasps6D(
         rotation=rotations_about(rng.uniform(0, 120, n)),

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from benchmark.ground_truth import write_label_submission
+from benchmark.label_submission import write_label_submission
 from benchmark.protocol import GRASPNET_1BILLION_V1, GRASPNET_PLANAR_V1
 from benchmark.score import score_submission, scored_views
 from benchmark.submission import Submission, SubmissionWriter

@@ -362,7 +362,7 @@ def test_zero_width_closing_region(box_scene):
 
 
 def test_bounding_box_holds_every_vertex(rng):
-    from graspnet_planar.scoring.collision import _bounding_box
+    from graspnet_planar.scoring.collision.mesh import _bounding_box
 
     for _ in range(5):
         stretch = random_rotations(rng, 1)[0] * rng.uniform(0.01, 0.1, 3)
@@ -463,7 +463,7 @@ def test_quaternions_match_fcl(rng):
 
 
 def test_box_box_separating_axis_test_matches_fcl(rng):
-    from graspnet_planar.scoring.collision import _boxes_touch_box
+    from graspnet_planar.scoring.collision.mesh import _boxes_touch_box
 
     n = 400
     rotations = random_rotations(rng, n)

@@ -1,0 +1,160 @@
+"""The ground truth graspnetAPI's ``eval_scene`` prepares once per scene and camera (models, SDFs,
+poses, the table), and its point transform written as graspnetAPI writes it (so the last bits agree)."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from benchmark.protocol import Protocol
+from graspnet_planar.arrays import readonly
+from graspnet_planar.errors import SourceDataError
+from graspnet_planar.geometry.points import table_slab_points, voxel_down_sample
+from graspnet_planar.scoring.sdf import SdfContactFinder
+from graspnet_planar.sources.graspnet import GraspNetDataset
+
+__all__ = ["SceneGroundTruth"]
+
+log = logging.getLogger(__name__)
+
+_FloatArray = npt.NDArray[np.float64]
+_IntArray = npt.NDArray[np.int64]
+
+#: Samples per jaw the SDF march examines per pass (results do not depend on it; fewer passes
+#: suit the few grasps per object that reach force closure).
+_SDF_BLOCK = 32
+
+
+def _transform_points(points: npt.NDArray[Any], trans: npt.NDArray[Any]) -> _FloatArray:
+    """``eval_utils.transform_points``: ``np.matmul(trans, [points, 1]ᵀ)ᵀ[:, :3]``."""
+    ones = np.ones([points.shape[0], 1], dtype=points.dtype)
+    homogeneous = np.concatenate([points, ones], axis=-1)
+    return np.matmul(trans, homogeneous.T).T[:, :3]
+
+
+@dataclass(frozen=True, eq=False)
+class SceneGroundTruth:
+    """What graspnetAPI's ``eval_scene`` prepares once per scene and camera.
+
+    Attributes
+    ----------
+    scene : int
+    camera : str
+    protocol_name : str
+        The protocol the points were voxelised for.
+    object_ids : (k,) int64
+        The objects of annotation 0's XML, in its order (graspnetAPI's model list).
+    model_points : tuple of (m_i, 3) float64
+        ``nontextured.ply`` points voxel-downsampled to ``voxel_size``, object frame, metres.
+    contact_finders : tuple of SdfContactFinder
+        Each object's ``textured.sdf`` contact finder (dex-net's ``close_fingers``).
+    object_poses : dict int → (k, 4, 4) float32
+        Per view, object → camera poses from the view's XML, float32 as graspnetAPI stores them,
+        paired with ``object_ids`` by position.
+    table_poses : dict int → (4, 4) float64
+        Per view, table → camera: ``np.linalg.inv(cam0_wrt_table @ camera_poses[view])``.
+    table_points : (t, 3) float64
+        The table slab in the table frame (``table_size``, ``table_grid``).
+    """
+
+    scene: int
+    camera: str
+    protocol_name: str
+    object_ids: _IntArray
+    model_points: tuple[_FloatArray, ...]
+    contact_finders: tuple[SdfContactFinder, ...]
+    object_poses: Mapping[int, npt.NDArray[np.float32]]
+    table_poses: Mapping[int, _FloatArray]
+    table_points: _FloatArray
+
+    @property
+    def views(self) -> list[int]:
+        """View (annotation) ids with ground truth, ascending."""
+        return sorted(self.object_poses)
+
+    @classmethod
+    def load(cls, dataset: GraspNetDataset, scene: int, camera: str, protocol: Protocol) -> SceneGroundTruth:
+        """Read a scene's models, SDFs, poses and table, as ``eval_scene`` does before its loop.
+
+        Parameters
+        ----------
+        dataset : GraspNetDataset
+        scene : int
+        camera : str
+            ``realsense`` or ``kinect``.
+        protocol : Protocol
+            ``voxel_size``, ``table_size`` and ``table_grid`` are read.
+
+        Raises
+        ------
+        SourceDataError
+            If annotation 0 is missing or a view's XML lists fewer objects than annotation 0's.
+        """
+        import scipy.spatial  # noqa: F401  (the KD-trees of every view: imported during set-up)
+
+        views = dataset.view_ids(scene, camera)
+        if 0 not in views:
+            raise SourceDataError(
+                f"scene {scene} {camera}: annotation 0 is missing (graspnetAPI takes the object list from it)"
+            )
+        object_ids = np.asarray(dataset.annotation(scene, camera, 0).object_ids, dtype=np.int64)
+        model_points, finders = [], []
+        for object_id in object_ids.tolist():
+            points = voxel_down_sample(dataset.model(object_id).points, protocol.voxel_size)
+            model_points.append(readonly(points))
+            finder = SdfContactFinder(dataset.model_sdf(object_id), block_samples=_SDF_BLOCK)
+            # build the SDF's lookup tables now (set-up), not during the first view
+            finder.find_contacts(np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]), np.zeros(1))
+            finders.append(finder)
+        camera_poses = dataset.camera_poses(scene, camera)
+        align = dataset.cam0_wrt_table(scene, camera)
+        object_poses, table_poses = {}, {}
+        for view in views:
+            ann = dataset.annotation(scene, camera, view)
+            if len(ann.object_ids) < len(object_ids):
+                raise SourceDataError(
+                    f"scene {scene} {camera} view {view}: the XML lists {len(ann.object_ids)} objects, "
+                    f"annotation 0 lists {len(object_ids)}"
+                )
+            if not np.array_equal(ann.object_ids[: len(object_ids)], object_ids):
+                log.warning(
+                    "scene %d %s view %d: XML objects %s differ from annotation 0's %s; pairing by position "
+                    "as graspnetAPI does",
+                    scene, camera, view, ann.object_ids.tolist(), object_ids.tolist(),
+                )  # fmt: skip
+            if view >= len(camera_poses):
+                raise SourceDataError(
+                    f"scene {scene} {camera}: view {view} has no camera pose ({len(camera_poses)} poses)"
+                )
+            object_poses[view] = readonly(np.asarray(ann.poses[: len(object_ids)], dtype=np.float32))
+            table_poses[view] = readonly(np.linalg.inv(np.matmul(align, camera_poses[view])))
+        table = table_slab_points(*protocol.table_size, grid_size=protocol.table_grid)  # centred under the top
+        return cls(
+            scene=int(scene),
+            camera=str(camera),
+            protocol_name=protocol.name,
+            object_ids=readonly(object_ids),
+            model_points=tuple(model_points),
+            contact_finders=tuple(finders),
+            object_poses=object_poses,
+            table_poses=table_poses,
+            table_points=readonly(table),
+        )
+
+    def posed_models(self, view: int) -> tuple[list[_FloatArray], _FloatArray, _IntArray, Any]:
+        """Posed model points of a view, their concatenation, the owner of each point and a KD-tree.
+
+        Computed on each call (the evaluator asks once per view); the object holds no mutable state.
+        """
+        from scipy.spatial import cKDTree
+
+        poses = self.object_poses[view]
+        posed = [_transform_points(points, poses[i]) for i, points in enumerate(self.model_points)]
+        scene = np.concatenate(posed) if posed else np.zeros((0, 3))
+        owner = np.concatenate([np.full(len(p), i, dtype=np.int64) for i, p in enumerate(posed)] or [np.zeros(0, int)])
+        return posed, scene, owner, cKDTree(scene) if len(scene) else None

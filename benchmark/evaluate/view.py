@@ -1,0 +1,405 @@
+"""One view scored as graspnetAPI's ``eval_scene`` scores one annotation (see :mod:`benchmark.evaluate`)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from benchmark.evaluate.ground_truth import SceneGroundTruth, _transform_points
+from benchmark.evaluate.nms import grasp_nms
+from benchmark.protocol import Protocol
+from graspnet_planar.errors import ConfigError
+from graspnet_planar.grasps import Grasps6D
+from graspnet_planar.gripper import GripperSpec
+from graspnet_planar.scoring.collision import PointCollisionChecker
+from graspnet_planar.scoring.contacts import friction_grid_score
+
+__all__ = ["ViewEvaluation", "evaluate_scene", "evaluate_view"]
+
+_FloatArray = npt.NDArray[np.float64]
+_IntArray = npt.NDArray[np.int64]
+
+#: Grasp depths beyond this (metres) are not tested for collision: such a grasp scores −1.
+_MAX_REACH = 1e6
+
+
+# ---------------------------------------------------------------------------------------------
+# results
+
+
+@dataclass(frozen=True, eq=False)
+class ViewEvaluation:
+    """The outcome of one view: graspnetAPI's accuracy array and the grasps behind it.
+
+    Attributes
+    ----------
+    precision : (top_k, n_mu) float64
+        ``P@k`` for k = 1 … top_k (rows) and each friction coefficient (columns, ascending):
+        graspnetAPI's ``grasp_accuracy`` of this annotation.
+    grasp_index : (m,) int64
+        The evaluated grasps (after NMS, per-object top and the global cut) as indices into the
+        input, in rank order (descending predicted score, numpy's tie order).
+    object_index : (m,) int64
+        Position of each one's assigned object in :attr:`SceneGroundTruth.object_ids`.
+    object_id : (m,) int64
+        The assigned object's id.
+    score : (m,) float64
+        Predicted score.
+    collision : (m,) bool
+        A finger or the palm touches scene points.
+    empty : (m,) bool
+        Fewer than ``empty_threshold`` points between the fingers.
+    friction_coefficient : (m,) float64
+        Smallest passing μ of the protocol's list, −1 for a failure (collision, empty, no
+        contacts or not in force closure at the largest μ).
+    nms_index : (k,) int64
+        The grasps NMS kept, as input indices, in NMS order.
+    nms_object_index : (k,) int64
+        The object each of them was assigned to (position in ``object_ids``).
+    reachable : (m,) bool
+        The evaluated grasp's gripper reaches its object's crop box; False means no scene point is
+        near it (graspnetAPI counts such a grasp as empty). Read only by explanations
+        (:mod:`benchmark.explain`); no score depends on it.
+    """
+
+    precision: _FloatArray
+    grasp_index: _IntArray
+    object_index: _IntArray
+    object_id: _IntArray
+    score: _FloatArray
+    collision: npt.NDArray[np.bool_]
+    empty: npt.NDArray[np.bool_]
+    friction_coefficient: _FloatArray
+    nms_index: _IntArray
+    nms_object_index: _IntArray
+    reachable: npt.NDArray[np.bool_]
+
+    def __post_init__(self) -> None:
+        for name in self.__dataclass_fields__:
+            arr = getattr(self, name)
+            if isinstance(arr, np.ndarray):
+                arr.setflags(write=False)
+
+    @property
+    def success(self) -> npt.NDArray[np.bool_]:
+        """(m,) bool: the grasp scored a μ in the list (neither colliding, empty nor failing)."""
+        return self.friction_coefficient > 0
+
+    @classmethod
+    def empty_view(cls, protocol: Protocol) -> ViewEvaluation:
+        """The result of a view with no grasps: zero precision."""
+        z = np.zeros(0, dtype=np.int64)
+        return cls(
+            precision=np.zeros((protocol.top_k, len(protocol.friction_coefficients))),
+            grasp_index=z,
+            object_index=z.copy(),
+            object_id=z.copy(),
+            score=np.zeros(0),
+            collision=np.zeros(0, dtype=bool),
+            empty=np.zeros(0, dtype=bool),
+            friction_coefficient=np.zeros(0),
+            nms_index=z.copy(),
+            nms_object_index=z.copy(),
+            reachable=np.zeros(0, dtype=bool),
+        )
+
+
+# ---------------------------------------------------------------------------------------------
+# the evaluation
+
+
+def _nearest_object(query: _FloatArray, scene: _FloatArray, owner: _IntArray, tree: Any) -> _IntArray:
+    """``seg_mask[compute_closest_points(query, scene)]`` without the N×M×3 array.
+
+    The KD-tree's two nearest neighbours settle a grasp whose nearest point is clearly nearer
+    than the next; near ties (and distances that overflow) are recomputed with graspnetAPI's
+    ``np.linalg.norm`` over the candidates in index order, so ``np.argmin`` picks the same point.
+    """
+    n = query.shape[0]
+    if scene.shape[0] == 1:
+        return np.zeros(n, dtype=np.int64) + owner[0]
+    with np.errstate(over="ignore", invalid="ignore"):
+        dist, index = tree.query(query, k=2)
+    index = index[:, 0].astype(np.int64)
+    radius = dist[:, 0] * (1.0 + 1e-7) + 1e-12
+    unsure = np.flatnonzero(~np.isfinite(radius) | ~(dist[:, 1] > radius))
+    for row in unsure.tolist():
+        if np.isfinite(radius[row]):
+            candidates = np.asarray(tree.query_ball_point(query[row], radius[row], return_sorted=True), dtype=np.int64)
+        else:
+            candidates = np.arange(scene.shape[0])
+        with np.errstate(over="ignore", invalid="ignore"):
+            norms = np.linalg.norm(query[row][None, :] - scene[candidates], axis=-1)
+        index[row] = candidates[np.argmin(norms)]
+    return owner[index]
+
+
+def _in_open_box(points: _FloatArray, low: _FloatArray, high: _FloatArray) -> npt.NDArray[np.bool_]:
+    """``collision_detection``'s crop: ``low < p < high`` on every axis (strict)."""
+    return (
+        (points[:, 0] > low[0]) & (points[:, 0] < high[0])
+        & (points[:, 1] > low[1]) & (points[:, 1] < high[1])
+        & (points[:, 2] > low[2]) & (points[:, 2] < high[2])
+    )  # fmt: skip
+
+
+def _near_grippers(points: _FloatArray, grasps: Grasps6D, gripper: GripperSpec) -> npt.NDArray[np.bool_]:
+    """(m,) bool: the point lies, within 1e-9 m, in the gripper-frame bounding box of some
+    grasp's regions (fingers, palm, closing region); a point outside all of them is in no region.
+
+    Memory: (n, m) per coordinate; called with one object's grasps (at most ``per_object_top``
+    plus score ties).
+    """
+    keep = np.zeros(points.shape[0], dtype=bool)
+    tolerance = 1e-9
+    back = gripper.palm_back - tolerance
+    for start in range(0, len(grasps), 16):
+        part = grasps[start : start + 16]
+        front = np.maximum(part.depth, -gripper.finger_base) + tolerance
+        side = part.width / 2.0 + gripper.finger_thickness + tolerance
+        half_height = gripper.finger_height / 2.0 + tolerance
+        local = np.matmul(points[None, :, :] - part.translation[:, None, :], part.rotation)  # (n, m, 3)
+        x, y, z = local[:, :, 0], local[:, :, 1], local[:, :, 2]
+        inside = (np.abs(z) < half_height) & (x > back) & (x < front[:, None]) & (np.abs(y) < side[:, None])
+        keep |= inside.any(axis=0)
+    return keep
+
+
+def _gripper_reach(grasps: Grasps6D, gripper: GripperSpec) -> _FloatArray:
+    """(n,) float64: a radius around each grasp point holding every gripper region (metres).
+
+    The regions span ``−(base + palm) … depth`` along the approach, ``width/2 + thickness``
+    along the closing axis and ``height/2`` across, so their farthest point is within the sum.
+    """
+    reach = (
+        np.maximum(grasps.depth, -gripper.palm_back)
+        + grasps.width / 2.0
+        + gripper.finger_thickness
+        + gripper.finger_height / 2.0
+    )
+    return reach * (1.0 + 1e-9) + 1e-12
+
+
+def _can_reach(grasps: Grasps6D, reach: _FloatArray, low: _FloatArray, high: _FloatArray) -> npt.NDArray[np.bool_]:
+    """(n,) bool: the gripper may touch the box ``(low, high)`` (False = provably not).
+
+    Grasps deeper than :data:`_MAX_REACH` are not tested in floating point (they can never
+    score: their fingertips are that far from every object).
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        offset = grasps.translation - np.clip(grasps.translation, low, high)
+        distance = np.sqrt((offset * offset).sum(axis=1))
+    return (distance <= reach) & (grasps.depth <= _MAX_REACH)
+
+
+def _dexnet_frame(
+    rotation: _FloatArray, translation: _FloatArray, depth: _FloatArray, pose: npt.NDArray[np.float32]
+) -> tuple[_FloatArray, _FloatArray]:
+    """Fingertip centres and closing axes in the object frame, as ``collision_detection`` builds
+    its dex-net grasps (one grasp at a time, the same numpy calls)."""
+    n = rotation.shape[0]
+    centers = np.empty((n, 3))
+    axes = np.empty((n, 3))
+    inverse = np.linalg.inv(pose)  # float32, as np.linalg.inv(obj_pose) in graspnetAPI
+    for g in range(n):
+        r = np.ascontiguousarray(rotation[g])
+        center = np.array([depth[g], 0, 0]).reshape([3, 1])
+        center = np.dot(r, center).reshape([3])
+        center = (center + translation[g]).reshape([1, 3])
+        centers[g] = _transform_points(center, inverse).reshape([3])
+        axes[g] = np.dot(pose[:3, :3].T, r)[:, 1]
+    return centers, axes
+
+
+def _precision(friction: _FloatArray, protocol: Protocol) -> _FloatArray:
+    """``eval_scene``'s accuracy loop for ranked min-μ scores."""
+    top_k = protocol.top_k
+    mus = protocol.friction_coefficients
+    out = np.zeros((top_k, len(mus)))
+    n = friction.shape[0]
+    ks = np.arange(1, top_k + 1)
+    for j, mu in enumerate(mus):
+        hits = ((friction <= mu) & (friction > 0)).astype(int)
+        cumulative = np.concatenate([[0], np.cumsum(hits)])
+        out[:, j] = cumulative[np.minimum(ks, n)] / ks
+    return out
+
+
+def evaluate_view(
+    grasps: Grasps6D,
+    gt: SceneGroundTruth,
+    view: int,
+    protocol: Protocol,
+    *,
+    stored_dtype: npt.DTypeLike = np.float64,
+) -> ViewEvaluation:
+    """Score one view's predicted grasps as graspnetAPI's ``eval_scene`` scores one annotation.
+
+    Parameters
+    ----------
+    grasps : Grasps6D
+        Predicted grasps in the view's camera frame (metres); score, width, depth, rotation and
+        translation are read (``height`` and ``object_id`` are ignored, as in graspnetAPI).
+        Never modified.
+    gt : SceneGroundTruth
+        The scene and camera's ground truth (loaded with the same protocol).
+    view : int
+        Annotation id.
+    protocol : Protocol
+    stored_dtype : dtype
+        The dtype graspnetAPI would read the predictions in (the ``.npy`` dtype): the width
+        clip writes ``stored_dtype(max_width)`` (``float32(0.1)`` for float32 dumps).
+
+    Returns
+    -------
+    ViewEvaluation
+        ``precision`` (top_k, n_mu) and the evaluated grasps.
+
+    Raises
+    ------
+    ConfigError
+        If ``gt`` was loaded for another protocol or has no such view.
+    """
+    if gt.protocol_name != protocol.name:
+        raise ConfigError(f"ground truth was loaded for protocol {gt.protocol_name!r}, not {protocol.name!r}")
+    if view not in gt.object_poses:
+        raise ConfigError(f"scene {gt.scene} {gt.camera}: no ground truth for view {view} (views: {gt.views})")
+    if not isinstance(grasps, Grasps6D):
+        raise ConfigError(f"evaluate_view expects Grasps6D, got {type(grasps).__name__}")
+    gripper = protocol.gripper
+    if len(grasps) == 0:
+        return ViewEvaluation.empty_view(protocol)
+
+    score: _FloatArray = np.asarray(grasps.score, dtype=np.float64)
+
+    # 1. width clip, in the stored dtype (new arrays; graspnetAPI clips in place)
+    limit = float(np.asarray(protocol.max_width, dtype=stored_dtype))
+    width = np.where(grasps.width > limit, limit, grasps.width)
+    width = np.where(width < 0, 0.0, width)
+
+    # 2. NMS
+    kept = grasp_nms(grasps, protocol)
+
+    # 3. assignment to the nearest posed model point
+    posed, scene_points, owner, tree = gt.posed_models(view)
+    if tree is None:
+        return ViewEvaluation.empty_view(protocol)
+    assigned = _nearest_object(grasps.translation[kept], scene_points, owner, tree)
+
+    # 4. per-object sort_by_score and top; 5. the global cut
+    per_object = []
+    for i in range(len(gt.object_ids)):
+        members = kept[assigned == i]
+        order = np.argsort(score[members])[::-1]  # GraspGroup.sort_by_score
+        per_object.append(members[order][: protocol.per_object_top])
+    pooled = np.concatenate(per_object)
+    pooled_scores = score[pooled]
+    cut_rank = np.argsort(pooled_scores)[::-1]
+    min_score = pooled_scores[cut_rank[min(protocol.top_k - 1, len(cut_rank) - 1)]]
+    selected = [members[score[members] >= min_score] for members in per_object]
+
+    # 6. collision per object on the cropped scene points; 7. force closure
+    # the table is moved whole (BLAS rounds a column differently with another matrix width),
+    # then thinned to the union of the crop boxes before the per-object crops
+    table = _transform_points(gt.table_points, gt.table_poses[view])
+    margin = protocol.crop_margin
+    boxes = {}
+    for i, members in enumerate(selected):
+        if members.size:
+            boxes[i] = (posed[i].min(axis=0) - margin, posed[i].max(axis=0) + margin)
+    union_low = np.min([b[0] for b in boxes.values()], axis=0)
+    union_high = np.max([b[1] for b in boxes.values()], axis=0)
+    table = table[_in_open_box(table, union_low, union_high)]
+    poses = gt.object_poses[view]
+    evaluated = grasps[np.concatenate(selected)].replace(width=width[np.concatenate(selected)])
+    reach_all = _gripper_reach(evaluated, gripper)
+    parts = []
+    offset = 0
+    for i, members in enumerate(selected):
+        if members.size == 0:
+            continue
+        low, high = boxes[i]
+        subset = evaluated[offset : offset + members.size]
+        reach = reach_all[offset : offset + members.size]
+        offset += members.size
+        # a gripper that cannot reach the crop box touches none of its points: no collision,
+        # nothing between the fingers (and no dex-net grasp can score that far from the object)
+        reachable = _can_reach(subset, reach, low, high)
+        collision = np.zeros(members.size, dtype=bool)
+        empty = np.full(members.size, protocol.empty_threshold > 0)
+        friction = np.full(members.size, -1.0)
+        check = np.flatnonzero(reachable)
+        if check.size:
+            # the crop (strict, graspnetAPI's), thinned to the points near some gripper: points
+            # outside every gripper's bounding box lie in no region, so no count changes
+            workspace = np.concatenate(
+                [scene_points[_in_open_box(scene_points, low, high)], table[_in_open_box(table, low, high)]]
+            )
+            workspace = workspace[_near_grippers(workspace, subset[check], gripper)]
+            checker = PointCollisionChecker(workspace, gripper, empty_threshold=protocol.empty_threshold)
+            result = checker.check(subset[check])
+            collision[check], empty[check] = result.collision, result.empty
+            ok = check[result.ok]
+            if ok.size:
+                centers, axes = _dexnet_frame(subset.rotation[ok], subset.translation[ok], subset.depth[ok], poses[i])
+                contacts = gt.contact_finders[i].find_contacts(centers, axes, subset.width[ok])
+                friction[ok] = friction_grid_score(contacts, protocol.friction_coefficients)
+        parts.append((members, np.full(members.size, i, dtype=np.int64), collision, empty, friction, reachable))
+
+    # 8. scene-level ranking and precision
+    grasp_index = np.concatenate([p[0] for p in parts])
+    object_index = np.concatenate([p[1] for p in parts])
+    collision = np.concatenate([p[2] for p in parts])
+    empty = np.concatenate([p[3] for p in parts])
+    friction = np.concatenate([p[4] for p in parts])
+    reachable_all = np.concatenate([p[5] for p in parts])
+    ranked_score = score[grasp_index]
+    rank = np.argsort(-ranked_score)  # eval_scene: np.argsort(-grasp_confidence)
+    friction = friction[rank]
+    return ViewEvaluation(
+        precision=_precision(friction, protocol),
+        grasp_index=grasp_index[rank],
+        object_index=object_index[rank],
+        object_id=gt.object_ids[object_index[rank]].copy(),
+        score=ranked_score[rank],
+        collision=collision[rank],
+        empty=empty[rank],
+        friction_coefficient=friction,
+        nms_index=kept,
+        nms_object_index=assigned,
+        reachable=reachable_all[rank],
+    )
+
+
+def evaluate_scene(
+    gt: SceneGroundTruth,
+    predictions: Mapping[int, Grasps6D],
+    protocol: Protocol,
+    *,
+    stored_dtype: npt.DTypeLike = np.float64,
+) -> _FloatArray:
+    """Score a scene's predictions view by view (``eval_scene``'s accuracy list as one array).
+
+    Parameters
+    ----------
+    gt : SceneGroundTruth
+    predictions : mapping int → Grasps6D
+        Predicted grasps per view id (camera frame of that view).
+    protocol : Protocol
+    stored_dtype : dtype
+        See :func:`evaluate_view`.
+
+    Returns
+    -------
+    (n_views, top_k, n_mu) float64
+        ``P@k`` per view, rows in ascending view id of ``predictions``.
+    """
+    views = sorted(predictions)
+    out = np.zeros((len(views), protocol.top_k, len(protocol.friction_coefficients)))
+    for row, view in enumerate(views):
+        out[row] = evaluate_view(predictions[view], gt, view, protocol, stored_dtype=stored_dtype).precision
+    return out
