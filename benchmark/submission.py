@@ -180,20 +180,34 @@ def _check_planar(c: _Rows, a: npt.NDArray[np.float64], columns: tuple[str, ...]
     c.extent(ok, h, "px", np.where(good, h * d / c.camera.fx, np.nan), "height", c.lim.max_height)
 
 
-def _check_rect(c: _Rows, a: npt.NDArray[np.float64], columns: tuple[str, ...]) -> None:
+def _check_rect_rows(c: _Rows, a: npt.NDArray[np.float64], columns: tuple[str, ...]) -> tuple[Any, Any]:
+    """The rules both rect formats share; returns (finite rows, rows whose centre is in the image)."""
     ok = c.finite(a, columns)
     inside = c.center(ok, a[:, 0], a[:, 1])
     c.flag(ok & (a[:, 4] < 0), "with a negative height", lambda r: f"height {a[r, 4]:.4g} px is negative")
     c.ids(ok, a[:, 6])
-    if len(columns) == 8:  # dgcan-rect: depth_mm is the fingertip depth
-        d = a[:, 7] / 1000.0
-        known = c.fingertip(ok, d, lambda r: f"depth_mm {a[r, 7]:.4g} (fingertip depth {d[r]:.4g} m)")
-        z, where = d - GRASPNETAPI_GRASP_DEPTH, f"at depth_mm/1000 − {GRASPNETAPI_GRASP_DEPTH}"
-    elif c.depth is not None:  # graspnetapi-rect: the grasp point lies on the observed surface
-        z = np.where(inside, center_depths_from_image(c.depth, a[:, 0:2], c.camera), 0.0)
-        known, where = inside & (z > 0), "at the observed depth under the centre"
-    else:
+    return ok, inside
+
+
+def _check_dgcan_rect(c: _Rows, a: npt.NDArray[np.float64], columns: tuple[str, ...]) -> None:
+    ok, _ = _check_rect_rows(c, a, columns)
+    d = a[:, 7] / 1000.0  # depth_mm is the fingertip depth
+    known = c.fingertip(ok, d, lambda r: f"depth_mm {a[r, 7]:.4g} (fingertip depth {d[r]:.4g} m)")
+    z, where = d - GRASPNETAPI_GRASP_DEPTH, f"at depth_mm/1000 − {GRASPNETAPI_GRASP_DEPTH}"
+    _check_rect_sizes(c, a, ok, known, z, where)
+
+
+def _check_graspnetapi_rect(c: _Rows, a: npt.NDArray[np.float64], columns: tuple[str, ...]) -> None:
+    ok, inside = _check_rect_rows(c, a, columns)
+    if c.depth is None:
         return  # no depth column and no depth image: no metric sizes to check
+    # the grasp point lies on the observed surface under the centre
+    z = np.where(inside, center_depths_from_image(c.depth, a[:, 0:2], c.camera), 0.0)
+    _check_rect_sizes(c, a, ok, inside & (z > 0), z, "at the observed depth under the centre")
+
+
+def _check_rect_sizes(c: _Rows, a: npt.NDArray[np.float64], ok: Any, known: Any, z: Any, where: str) -> None:
+    """Metric width and height of rects whose grasp point depth ``z`` is ``known``, against the bounds."""
     # as rects_to_grasps6d builds them: back-projected jaw end and "upper" point at depth z
     du, dv = a[:, 2] - a[:, 0], a[:, 3] - a[:, 1]
     length = np.hypot(du, dv)
@@ -296,7 +310,7 @@ FORMATS: dict[str, FormatSpec] = {
             False,
             lambda a, k, depth, delta: grasps6d_from_dgcan_rects(a, k),
             lambda g, k, delta: planar_to_dgcan_rects(_planar(g, k), k),
-            _check_rect,
+            _check_dgcan_rect,
         ),
         FormatSpec(
             "graspnetapi-rect", _RECT,
@@ -304,7 +318,7 @@ FORMATS: dict[str, FormatSpec] = {
             True,
             lambda a, k, depth, delta: grasps6d_from_graspnetapi_rects(a, k, depth_image=_depth(depth)),
             lambda g, k, delta: planar_to_graspnetapi_rects(_planar(g, k), k)[0],
-            _check_rect,
+            _check_graspnetapi_rect,
         ),
         FormatSpec(
             "graspnet-6dof", GRASPNET_ROW_COLUMNS,
