@@ -111,6 +111,18 @@ def demo(out: str, n_grasps: int, seed: int) -> None:
     help="Use the .obj/.stl/.ply meshes of this folder instead of the procedural set.",
 )
 @click.option("--scale", "model_scale", type=float, default=None, help="Scale for --models meshes (0.001 for mm).")
+@click.option(
+    "--repair",
+    "repair_models",
+    is_flag=True,
+    help="Close open or non-manifold --models meshes with a watertight remesh (prints what changed per file).",
+)
+@click.option(
+    "--repair-resolution",
+    default=64,
+    show_default=True,
+    help="Grid cells along a repaired mesh's longest side.",
+)
 @click.option("--label-density", type=click.Choice(["tiny", "small", "full"]), default="small", show_default=True)
 @click.option(
     "--camera",
@@ -123,8 +135,8 @@ def demo(out: str, n_grasps: int, seed: int) -> None:
 @click.option("--seed", default=0, show_default=True, help="Same seed, same bytes.")
 @click.option("--jobs", "-j", default=1, show_default=True, help="Worker processes.")
 def synth(out: str, scenes: str, views: int, objects_per_scene: int, num_objects: int, models_dir: str | None,
-          model_scale: float | None, label_density: str, cameras: tuple[str, ...], no_noise: bool, seed: int,
-          jobs: int) -> None:  # fmt: skip
+          model_scale: float | None, repair_models: bool, repair_resolution: int, label_density: str,
+          cameras: tuple[str, ...], no_noise: bool, seed: int, jobs: int) -> None:  # fmt: skip
     """Write a complete synthetic GraspNet-1Billion-layout dataset to OUT."""
     import time
 
@@ -137,16 +149,27 @@ def synth(out: str, scenes: str, views: int, objects_per_scene: int, num_objects
         scenes=tuple(parse_id_ranges(scenes, what="--scenes")), views=views, objects_per_scene=objects_per_scene,
         num_objects=num_objects, label_density=label_density, seed=seed,
         cameras=tuple(cameras) or CAMERAS, models_dir=models_dir, model_scale=model_scale,
-        noise=not no_noise,
+        repair_models=repair_models, repair_resolution=repair_resolution, noise=not no_noise,
     )  # fmt: skip
-    n_objects = len(load_objects(config))
+    if repair_models and models_dir is None:
+        raise click.UsageError("--repair applies to --models meshes")
+    objects = load_objects(config)
+    if repair_models:
+        for obj in objects:
+            click.echo(f"{obj.name}: {obj.repair.describe() if obj.repair else 'closed, used as it is'}")
+    n_objects = len(objects)
     t0 = time.perf_counter()
     with (
         tqdm(total=n_objects, desc="objects", unit="obj") as bar_o,
         tqdm(total=len(config.scenes), desc="scenes", unit="scene") as bar_s,
     ):
         summary = generate_dataset(
-            out, config, jobs=jobs, on_object=lambda _: bar_o.update(), on_scene=lambda _: bar_s.update()
+            out,
+            config,
+            jobs=jobs,
+            on_object=lambda _: bar_o.update(),
+            on_scene=lambda _: bar_s.update(),
+            objects=objects,
         )
     click.echo(
         f"wrote {out}: {summary['objects']} objects ({summary['label_points']:,} label points, "

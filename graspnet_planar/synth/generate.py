@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,6 +57,10 @@ class SynthConfig:
         Folder of user meshes instead of the procedural set.
     model_scale : float or None
         Scale applied to user meshes (e.g. 0.001 for millimetres).
+    repair_models : bool
+        Replace open or non-manifold user meshes by a watertight remesh instead of refusing them.
+    repair_resolution : int
+        Grid cells along a repaired mesh's longest side.
     noise : bool
         Apply the sensor noise model to depth.
     """
@@ -70,6 +74,8 @@ class SynthConfig:
     cameras: tuple[str, ...] = CAMERAS
     models_dir: str | None = None
     model_scale: float | None = None
+    repair_models: bool = False
+    repair_resolution: int = 64
     noise: bool = True
     label: LabelConfig = field(default_factory=LabelConfig)
 
@@ -78,6 +84,8 @@ class SynthConfig:
             raise ConfigError("synth needs at least one scene")
         if not 1 <= self.views <= 256:
             raise ConfigError(f"views must be in 1..256, got {self.views}")
+        if not 8 <= self.repair_resolution <= 512:
+            raise ConfigError(f"repair_resolution must be in 8..512, got {self.repair_resolution}")
         if self.objects_per_scene < 1:
             raise ConfigError(f"objects_per_scene must be at least 1, got {self.objects_per_scene}")
         for c in self.cameras:
@@ -89,7 +97,10 @@ class SynthConfig:
 def load_objects(config: SynthConfig) -> list[SynthObject]:
     """The object set: user meshes or the procedural set."""
     if config.models_dir is not None:
-        return load_mesh_folder(config.models_dir, scale=config.model_scale)
+        return load_mesh_folder(
+            config.models_dir, scale=config.model_scale, repair=config.repair_models,
+            repair_resolution=config.repair_resolution,
+        )  # fmt: skip
     if config.num_objects < config.objects_per_scene:
         raise ConfigError(
             f"num_objects ({config.num_objects}) must be at least objects_per_scene ({config.objects_per_scene})"
@@ -163,6 +174,7 @@ def generate_dataset(
     executor: Executor | None = None,
     on_object: Callable[[tuple[int, int, int]], None] | None = None,
     on_scene: Callable[[tuple[int, int]], None] | None = None,
+    objects: Sequence[SynthObject] | None = None,
 ) -> dict[str, object]:
     """Write a synthetic GraspNet-layout dataset to ``out``.
 
@@ -172,6 +184,9 @@ def generate_dataset(
         Worker processes (ignored when ``executor`` is given).
     on_object, on_scene : callable, optional
         Progress callbacks, called in the main process as each item finishes.
+    objects : sequence of SynthObject, optional
+        The object set, when the caller has loaded it already (``load_objects(config)``), so
+        user meshes are not read and repaired twice.
 
     Returns
     -------
@@ -180,7 +195,7 @@ def generate_dataset(
     """
     root = Path(out)
     GraspNetWriter(root)
-    objects = load_objects(config)
+    objects = list(objects) if objects is not None else load_objects(config)
     own = executor is None
     pool: Executor = executor or ProcessPoolExecutor(max_workers=max(1, jobs))
     summary: dict[str, object] = {

@@ -8,6 +8,7 @@ sizes between 3 and 20 cm. Object ``i`` of a seed is always the same shape.
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,8 +18,11 @@ import numpy as np
 import numpy.typing as npt
 
 from graspnet_planar.errors import GeometryError, SourceDataError
+from graspnet_planar.synth.meshes import MeshRepairReport, clean_closed_surface, repair_watertight, surface_defects
 
 __all__ = ["MODEL_EXTENSIONS", "SynthObject", "load_mesh_folder", "procedural_objects", "tessellate"]
+
+log = logging.getLogger(__name__)
 
 #: Mesh files ``--models DIR`` accepts.
 MODEL_EXTENSIONS = (".obj", ".stl", ".ply")
@@ -41,12 +45,15 @@ class SynthObject:
         Watertight, outward-wound triangles.
     color : (3,) float64
         Base colour in [0, 1] for rendering.
+    repair : MeshRepairReport or None
+        What ``--repair`` did to a user mesh that was open or non-manifold; ``None`` otherwise.
     """
 
     name: str
     vertices: npt.NDArray[np.float64]
     faces: npt.NDArray[np.int64]
     color: npt.NDArray[np.float64]
+    repair: MeshRepairReport | None = None
 
     @property
     def extents(self) -> npt.NDArray[np.float64]:
@@ -143,18 +150,30 @@ def procedural_objects(count: int, seed: int = 0) -> list[SynthObject]:
     return out
 
 
-def load_mesh_folder(folder: str | os.PathLike[str], *, scale: float | None = None) -> list[SynthObject]:
+def load_mesh_folder(
+    folder: str | os.PathLike[str],
+    *,
+    scale: float | None = None,
+    repair: bool = False,
+    repair_resolution: int = 64,
+) -> list[SynthObject]:
     """User meshes (``.obj``, ``.stl``, ``.ply``) from a folder, sorted by file name.
 
-    Each mesh is validated (triangles, finite, watertight after merging duplicate vertices,
-    non-degenerate, at most 0.5 m after scaling) and centred on its bounding-box centre. Units are
-    taken as metres; ``scale`` multiplies coordinates (e.g. 0.001 for millimetre files) — meshes
-    are never rescaled silently.
+    Each mesh is validated (triangles, finite, at most 0.5 m after scaling) and centred on its
+    bounding-box centre. Duplicate vertices are merged (by position only, so UV seams do not
+    count as holes) and degenerate faces collapsed without opening the surface
+    (:func:`~graspnet_planar.synth.meshes.clean_closed_surface`); the result must then be closed,
+    every edge shared by exactly two faces. With ``repair``, an open or non-manifold mesh is
+    replaced by a watertight remesh (:func:`~graspnet_planar.synth.meshes.repair_watertight`,
+    ``repair_resolution`` grid cells along its longest side) and the object carries the
+    :class:`~graspnet_planar.synth.meshes.MeshRepairReport`. Units are taken as metres; ``scale``
+    multiplies coordinates (e.g. 0.001 for millimetre files) — meshes are never rescaled silently.
 
     Raises
     ------
     SourceDataError
-        Naming the file and what is wrong with it.
+        Naming the file and what is wrong with it (an open mesh without ``repair`` says to pass
+        ``--repair``; a mesh the repair cannot close says why).
     """
     tm = _trimesh()
     root = Path(folder)
@@ -166,34 +185,58 @@ def load_mesh_folder(folder: str | os.PathLike[str], *, scale: float | None = No
     out = []
     for i, path in enumerate(files):
         try:
-            mesh = tm.load(path, force="mesh", process=True)
+            loaded = tm.load(path, force="mesh", process=False)
         except Exception as exc:  # trimesh raises many types on bad files
             raise SourceDataError(f"{path}: cannot read mesh ({exc})") from exc
-        if not isinstance(mesh, tm.Trimesh) or len(mesh.faces) == 0:
+        if not isinstance(loaded, tm.Trimesh) or len(loaded.faces) == 0:
             raise SourceDataError(f"{path}: holds no triangles")
-        if not np.all(np.isfinite(mesh.vertices)):
+        vertices = np.asarray(loaded.vertices, dtype=np.float64)
+        if not np.all(np.isfinite(vertices)):
             raise SourceDataError(f"{path}: vertices hold NaN or infinity")
         if scale is not None:
-            mesh.apply_scale(float(scale))
-        mesh.merge_vertices()
-        mesh.update_faces(mesh.nondegenerate_faces())
-        if not mesh.is_watertight:
-            raise SourceDataError(
-                f"{path}: mesh is not watertight (force closure and collision labels need a closed surface); "
-                "repair it first, e.g. with trimesh.repair or a remesher"
-            )
-        size = float(np.max(mesh.extents))
+            vertices = vertices * float(scale)
+        vertices, faces, cleaned = clean_closed_surface(vertices, np.asarray(loaded.faces, dtype=np.int64))
+        if len(faces) == 0:
+            raise SourceDataError(f"{path}: holds no triangles with three distinct corners")
+        used = vertices[np.unique(faces)]
+        size = float(np.max(used.max(axis=0) - used.min(axis=0)))
         if not 0.005 <= size <= 0.5:
             raise SourceDataError(
                 f"{path}: largest extent {size:.4g} m is outside 0.005–0.5 m; pass --scale (0.001 for millimetres)"
             )
+        if cleaned["collapsed"] or cleaned["flipped"]:
+            log.info("%s: %d degenerate faces collapsed, %d slivers flipped away", path, cleaned["collapsed"],
+                     cleaned["flipped"])  # fmt: skip
+        defects = surface_defects(faces)
+        report = None
+        if not defects.closed:
+            if not repair:
+                raise SourceDataError(
+                    f"{path}: mesh is not watertight ({defects.describe()}); force closure and collision "
+                    "labels need a closed surface; pass --repair to close it with a watertight remesh"
+                )
+            try:
+                vertices, faces, report = repair_watertight(vertices, faces, resolution=repair_resolution, seed=i)
+            except GeometryError as exc:
+                raise SourceDataError(f"{path}: mesh is open and cannot be repaired: {exc}") from exc
+        mesh = tm.Trimesh(vertices, faces, process=False)
+        mesh.remove_unreferenced_vertices()
         mesh.fix_normals()
+        if not (mesh.is_winding_consistent and mesh.volume > 0):
+            raise SourceDataError(
+                f"{path}: the closed surface cannot be wound consistently (non-orientable)"
+                + ("" if repair else "; pass --repair to remesh it")
+            )
         color = np.random.default_rng([7, i]).uniform(0.15, 0.95, 3)
         lo, hi = mesh.bounds
         mesh.apply_translation(-(lo + hi) / 2.0)
         out.append(
             SynthObject(
-                path.stem, np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64), color
+                path.stem,
+                np.asarray(mesh.vertices, dtype=np.float64),
+                np.asarray(mesh.faces, dtype=np.int64),
+                color,
+                repair=report,
             )
         )
     return out
