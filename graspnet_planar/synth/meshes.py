@@ -151,17 +151,23 @@ def clean_closed_surface(vertices: npt.ArrayLike, faces: npt.ArrayLike) -> tuple
     -------
     vertices : (v', 3) float64
     faces : (f', 3) int64
-        The same surface; faces with a repeated vertex index dropped, slivers flipped away (see
+        The same surface; faces with a repeated vertex index and repeated triangles dropped,
+        slivers flipped away (see
         the module docstring). A closed input stays closed: every edge that was shared by two
         faces still is.
     stats : dict
-        ``collapsed`` (faces with a repeated index dropped), ``flipped`` (slivers removed by an
+        ``collapsed`` (faces with a repeated index dropped), ``duplicates`` (second copies of a
+        triangle dropped: double-sided exports write each face twice), ``flipped`` (slivers removed by an
         edge flip), ``kept_slivers`` (zero-area faces kept because no flip was possible).
     """
     v, f = _merged(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64).reshape(-1, 3))
     repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
     f = f[~repeated]
-    stats = {"collapsed": int(repeated.sum()), "flipped": 0, "kept_slivers": 0}
+    # a triangle written twice (double-sided exports write each face once per side) keeps one copy
+    _, first = np.unique(np.sort(f, axis=1), axis=0, return_index=True)
+    duplicates = len(f) - len(first)
+    f = f[np.sort(first)]
+    stats = {"collapsed": int(repeated.sum()), "duplicates": duplicates, "flipped": 0, "kept_slivers": 0}
     if len(f) == 0:
         return v, f, stats
     size = float(np.max(v.max(axis=0) - v.min(axis=0))) if len(v) else 0.0

@@ -204,9 +204,11 @@ def load_mesh_folder(
             raise SourceDataError(
                 f"{path}: largest extent {size:.4g} m is outside 0.005–0.5 m; pass --scale (0.001 for millimetres)"
             )
-        if cleaned["collapsed"] or cleaned["flipped"]:
-            log.info("%s: %d degenerate faces collapsed, %d slivers flipped away", path, cleaned["collapsed"],
-                     cleaned["flipped"])  # fmt: skip
+        if cleaned["collapsed"] or cleaned["duplicates"] or cleaned["flipped"]:
+            log.info(
+                "%s: %d degenerate faces collapsed, %d repeated triangles dropped, %d slivers flipped away",
+                path, cleaned["collapsed"], cleaned["duplicates"], cleaned["flipped"],
+            )  # fmt: skip
         defects = surface_defects(faces)
         report = None
         if not defects.closed:

@@ -71,7 +71,7 @@ def test_sliver_is_flipped_away_and_the_cube_stays_closed():
     mesh = cube_with_sliver()
     assert (mesh.area_faces == 0).sum() == 1
     v, f, stats = clean_closed_surface(mesh.vertices, mesh.faces)
-    assert stats == {"collapsed": 0, "flipped": 1, "kept_slivers": 0}
+    assert stats == {"collapsed": 0, "duplicates": 0, "flipped": 1, "kept_slivers": 0}
     assert_closed(v, f)
     assert len(f) == 14  # as written: the sliver and its neighbour became the two halves of the neighbour
     assert trimesh.Trimesh(v, f, process=False).volume == pytest.approx(SIDE**3, rel=1e-12)
@@ -112,6 +112,15 @@ def test_loader_accepts_a_closed_cube_with_a_sliver_face(tmp_path, ext):
     assert_closed(obj.vertices, obj.faces)
     assert trimesh.Trimesh(obj.vertices, obj.faces, process=False).volume == pytest.approx(SIDE**3, rel=1e-6)
     assert obj.repair is None
+
+
+def test_loader_accepts_a_double_sided_cube(tmp_path):
+    box = trimesh.creation.box(extents=(SIDE, SIDE, SIDE))  # each face written twice, once per side
+    two_sided = trimesh.Trimesh(box.vertices, np.vstack([box.faces, box.faces[:, ::-1]]), process=False)
+    assert surface_defects(two_sided.faces).nonmanifold_edges == 18
+    (obj,) = load_mesh_folder(folder_with(tmp_path, "cube.obj", two_sided))
+    assert_closed(obj.vertices, obj.faces)
+    assert trimesh.Trimesh(obj.vertices, obj.faces, process=False).volume == pytest.approx(SIDE**3, rel=1e-9)
 
 
 @pytest.mark.parametrize("missing", [1, 2], ids=["one-triangle", "one-side"])
