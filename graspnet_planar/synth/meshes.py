@@ -22,8 +22,11 @@ directions per grid point (a point is inside when most rays cross the surface an
 times — for a mesh with a hole, rays through the hole say "outside", the rest "inside", so the
 vote closes holes smaller than the object's cross-section, and a cube with one side missing comes
 back a cube); the zero level set is extracted by manifold3d's marching tetrahedra, which returns
-a manifold by construction, then simplified within a tenth of the grid pitch. Features thinner
-than about one grid pitch are lost; the report says how far the surface moved.
+a manifold by construction, then simplified within a tenth of the grid pitch (a result that
+touches itself once coincident vertices are merged is retried on a shifted grid, then grown by a
+fifth of a pitch). Features thinner than about one grid pitch are lost; the report says how far
+the kept surface moved and how much of the input's area ended inside the result (walls of
+overlapping parts) or was dropped (fins, thin walls; more than 20 % is an error).
 """
 
 from __future__ import annotations
@@ -248,13 +251,25 @@ class MeshRepairReport:
     output_volume : float
         Volume of the watertight result.
     input_to_output : float
-        Largest distance from the input surface to the result: how far the real surface moved.
+        Largest distance from the input surface to the result, over the input's surface samples
+        that are neither deep inside it nor dropped (below): how far the kept surface moved.
     hausdorff : float
         Symmetric Hausdorff distance between input and result; it includes the new surface over
         each hole (about the hole's inradius), so it is large where a big hole was closed.
     pitch : float
         Grid pitch of the remesh.
     input_faces, output_faces : int
+    outset : float
+        How far the surface was grown to undo a pinch (0 on the first try).
+    internal_area : float
+        Share of the input's surface samples more than two pitches inside the result (the walls
+        of overlapping parts, which the remesh removes); they are left out of ``input_to_output``.
+    dropped_area : float
+        Share of the input's surface samples more than three pitches outside the result (fins,
+        walls thinner than the pitch); also left out of ``input_to_output``. Over 20 % is an error.
+    pinched : bool
+        The result touches itself at a vertex or an edge: closed by vertex index, but not once
+        coincident vertices are merged.
     """
 
     defects: SurfaceDefects
@@ -265,6 +280,10 @@ class MeshRepairReport:
     pitch: float
     input_faces: int
     output_faces: int
+    outset: float = 0.0
+    internal_area: float = 0.0
+    dropped_area: float = 0.0
+    pinched: bool = False
 
     @property
     def volume_change(self) -> float | None:
@@ -288,6 +307,18 @@ class MeshRepairReport:
             f"{holes}; {volume}; Hausdorff {self.hausdorff * 1e3:.2f} mm "
             f"(input surface moved ≤ {self.input_to_output * 1e3:.2f} mm); "
             f"{self.input_faces} → {self.output_faces} faces, grid pitch {self.pitch * 1e3:.2f} mm"
+            + (f", grown by {self.outset * 1e3:.2f} mm to undo a pinch" if self.outset else "")
+            + (
+                f"; {self.internal_area * 100:.0f} % of the input's area was inside the result"
+                if self.internal_area >= 0.005
+                else ""
+            )
+            + (
+                f"; {self.dropped_area * 100:.0f} % of it dropped (thinner than the pitch)"
+                if self.dropped_area >= 0.005
+                else ""
+            )
+            + ("; touches itself at a vertex or edge" if self.pinched else "")
         )
 
 
@@ -368,6 +399,14 @@ def _distances(scene: object, points: FloatArray) -> FloatArray:
     return np.asarray(scene.compute_distance(query).numpy(), dtype=np.float64)  # type: ignore[attr-defined]
 
 
+def _signed_distances(scene: object, points: FloatArray) -> FloatArray:
+    """Distances to a watertight scene, negative inside (parity of 3 rays)."""
+    import open3d as o3d
+
+    query = o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32))
+    return np.asarray(scene.compute_signed_distance(query, nsamples=3).numpy(), dtype=np.float64)  # type: ignore[attr-defined]
+
+
 def _inside_vote(scene: object, points: FloatArray, rays: int, rng: np.random.Generator) -> FloatArray:
     """(n,) fraction of ``rays`` random directions along which a point crosses the surface an odd number of times."""
     import open3d as o3d
@@ -410,6 +449,74 @@ def _regularised_inside(vote: FloatArray) -> npt.NDArray[np.bool_]:
     return inside
 
 
+def _level_set(
+    scene: object,
+    lo: FloatArray,
+    hi: FloatArray,
+    pitch: float,
+    offset: float,
+    level: float,
+    rays: int,
+    rng: np.random.Generator,
+) -> tuple[FloatArray, IntArray, float, bool]:
+    """Remesh on a grid starting ``offset`` pitches below ``lo``: vertices, faces, volume, pinched."""
+    import manifold3d
+
+    origin = lo - offset * pitch  # off the grid: axis-aligned input faces must not fall on grid points
+    shape = np.ceil((hi + 3 * pitch - origin) / pitch).astype(np.int64) + 1
+    axes = [origin[k] + pitch * np.arange(shape[k]) for k in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    distance = np.maximum(_distances(scene, grid), 1e-4 * pitch)  # no exact zeros: they pinch the level set
+    vote = _inside_vote(scene, grid, rays, rng)
+    close = np.flatnonzero(np.abs(vote - 0.5) < 0.25)
+    if len(close):  # settle close votes with more rays
+        more = _inside_vote(scene, grid[close], 4 * rays, rng)
+        vote[close] = (vote[close] * rays + more * 4 * rays) / (5 * rays)
+    inside = _regularised_inside(vote.reshape(*shape))
+    field = np.where(inside.ravel(), distance, -distance).reshape(*shape)  # positive inside, as manifold3d wants
+    field[0, :, :] = field[-1, :, :] = field[:, 0, :] = field[:, -1, :] = field[:, :, 0] = field[:, :, -1] = -pitch
+    values = field.ravel().tolist()
+    nx, ny, nz = (int(x) for x in shape)
+    ox, oy, oz = (float(x) for x in origin)
+    inv = 1.0 / pitch
+    stride_x = ny * nz
+
+    def sdf(x: float, y: float, z: float) -> float:  # trilinear interpolation of the grid
+        fx, fy, fz = (x - ox) * inv, (y - oy) * inv, (z - oz) * inv
+        i, j, k = int(fx), int(fy), int(fz)
+        if i < 0 or j < 0 or k < 0 or i >= nx - 1 or j >= ny - 1 or k >= nz - 1:
+            return -pitch
+        tx, ty, tz = fx - i, fy - j, fz - k
+        b = i * stride_x + j * nz + k
+        c00 = values[b] + (values[b + 1] - values[b]) * tz
+        c01 = values[b + nz] + (values[b + nz + 1] - values[b + nz]) * tz
+        b += stride_x
+        c10 = values[b] + (values[b + 1] - values[b]) * tz
+        c11 = values[b + nz] + (values[b + nz + 1] - values[b + nz]) * tz
+        c0 = c00 + (c01 - c00) * ty
+        c1 = c10 + (c11 - c10) * ty
+        return c0 + (c1 - c0) * tx
+
+    bounds = [*(origin + pitch), *(origin + pitch * (shape - 2))]
+    solid = manifold3d.Manifold.level_set(sdf, [float(b) for b in bounds], pitch, level)
+    solid = solid.simplify(pitch * 0.1)
+    if solid.is_empty() or solid.volume() <= 0:
+        raise GeometryError(
+            f"nothing encloses a volume at a grid pitch of {pitch * 1e3:.2f} mm (a flat sheet or an open patch, "
+            "or parts thinner than the pitch: a higher --repair-resolution keeps thinner parts)"
+        )
+    mesh = solid.to_mesh64()
+    out_v = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
+    out_f = np.asarray(mesh.tri_verts, dtype=np.int64)
+    merged_v, merged_f = _merged(out_v, out_f)
+    if len(merged_f) != len(out_f) or not surface_defects(merged_f).closed:
+        # manifold3d's result is closed by index; it must stay closed once coincident vertices are
+        # merged, as every later reader of the file does
+        log.debug("remesh pinched at offset %.2f, level %.3g", offset, level)
+        return out_v, out_f, float(solid.volume()), True
+    return merged_v, merged_f, float(solid.volume()), False
+
+
 def repair_watertight(
     vertices: npt.ArrayLike,
     faces: npt.ArrayLike,
@@ -445,8 +552,6 @@ def repair_watertight(
     GeometryError
         When nothing encloses a volume at this resolution (a flat sheet, a single open patch).
     """
-    import manifold3d
-
     v, f, _ = clean_closed_surface(vertices, faces)
     if len(f) == 0:
         raise GeometryError("the mesh holds no faces with distinct corners")
@@ -457,71 +562,42 @@ def repair_watertight(
     if not size > 0:
         raise GeometryError("the mesh has no extent")
     pitch = size / resolution
-    origin = lo - 3.37 * pitch  # off the grid: axis-aligned input faces must not fall on grid points
-    shape = np.ceil((hi + 3 * pitch - origin) / pitch).astype(np.int64) + 1
-    axes = [origin[k] + pitch * np.arange(shape[k]) for k in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     scene = _raycasting_scene(v, f)
-    distance = np.maximum(_distances(scene, grid), 1e-4 * pitch)  # no exact zeros: they pinch the level set
-    vote = _inside_vote(scene, grid, rays, rng)
-    close = np.flatnonzero(np.abs(vote - 0.5) < 0.25)
-    if len(close):  # settle close votes with more rays
-        more = _inside_vote(scene, grid[close], 4 * rays, rng)
-        vote[close] = (vote[close] * rays + more * 4 * rays) / (5 * rays)
-    inside = _regularised_inside(vote.reshape(*shape))
-    field = np.where(inside.ravel(), distance, -distance).reshape(*shape)  # positive inside, as manifold3d wants
-    field[0, :, :] = field[-1, :, :] = field[:, 0, :] = field[:, -1, :] = field[:, :, 0] = field[:, :, -1] = -pitch
-    values = field.ravel().tolist()
-    nx, ny, nz = (int(x) for x in shape)
-    ox, oy, oz = (float(x) for x in origin)
-    inv = 1.0 / pitch
-    stride_x = ny * nz
-
-    def sdf(x: float, y: float, z: float) -> float:  # trilinear interpolation of the grid
-        fx, fy, fz = (x - ox) * inv, (y - oy) * inv, (z - oz) * inv
-        i, j, k = int(fx), int(fy), int(fz)
-        if i < 0 or j < 0 or k < 0 or i >= nx - 1 or j >= ny - 1 or k >= nz - 1:
-            return -pitch
-        tx, ty, tz = fx - i, fy - j, fz - k
-        b = i * stride_x + j * nz + k
-        c00 = values[b] + (values[b + 1] - values[b]) * tz
-        c01 = values[b + nz] + (values[b + nz + 1] - values[b + nz]) * tz
-        b += stride_x
-        c10 = values[b] + (values[b + 1] - values[b]) * tz
-        c11 = values[b + nz] + (values[b + nz + 1] - values[b + nz]) * tz
-        c0 = c00 + (c01 - c00) * ty
-        c1 = c10 + (c11 - c10) * ty
-        return c0 + (c1 - c0) * tx
-
-    bounds = [*(origin + pitch), *(origin + pitch * (shape - 2))]
-    solid = manifold3d.Manifold.level_set(sdf, [float(b) for b in bounds], pitch)
-    solid = solid.simplify(pitch * 0.1)
-    if solid.is_empty() or solid.volume() <= 0:
-        raise GeometryError(
-            f"nothing encloses a volume at a grid pitch of {pitch * 1e3:.2f} mm (a flat sheet or an open patch?)"
-        )
-    mesh = solid.to_mesh64()
-    out_v = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3]
-    out_f = np.asarray(mesh.tri_verts, dtype=np.int64)
-    merged_v, merged_f = _merged(out_v, out_f)
-    if len(merged_f) != len(out_f) or not surface_defects(merged_f).closed:
-        # manifold3d's result is closed by index; this checks it stays closed once coincident
-        # vertices are merged (as every later reader of the file does)
-        raise GeometryError("the remesh touches itself (pinched); try another --repair resolution")
-    out_v, out_f = merged_v, merged_f
+    # a pinch (two parts of the result meeting at a vertex or an edge, as where two lobes of the
+    # input touch) is retried on a shifted grid, then with the surface grown by a fifth of a pitch
+    attempts = ((3.37, 0.0), (3.71, 0.0), (3.37, -0.2 * pitch))
+    for offset, level in attempts:
+        out_v, out_f, output_volume, pinched = _level_set(scene, lo, hi, pitch, offset, level, rays, rng)
+        if not pinched:
+            break
+    # still pinched: closed by index (every reader in this toolkit keeps the indices), said in the report
+    out_scene = _raycasting_scene(out_v, out_f)
     samples_in = _surface_samples(v, f, 20000, rng)
+    signed_in = _signed_distances(out_scene, samples_in)  # negative inside the (watertight) result
+    internal = signed_in < -2 * pitch  # input surface deep inside the result: walls of overlapping parts
+    dropped = signed_in > 3 * pitch  # input surface far outside it: fins and walls thinner than the pitch
+    kept = np.abs(signed_in[~internal & ~dropped])
+    input_to_output = float(kept.max()) if len(kept) else 0.0
+    if dropped.mean() > 0.2:
+        raise GeometryError(
+            f"the remesh at a grid pitch of {pitch * 1e3:.2f} mm loses {dropped.mean() * 100:.0f} % of the object's "
+            "surface (parts thinner than the pitch); a higher --repair-resolution keeps thinner parts"
+        )
     samples_out = _surface_samples(out_v, out_f, 20000, rng)
-    input_to_output = float(_distances(_raycasting_scene(out_v, out_f), samples_in).max())
     output_to_input = float(_distances(scene, samples_out).max())
     report = MeshRepairReport(
         defects=defects,
         input_volume=_capped_volume(v, f) if defects.nonmanifold_edges == 0 else None,
-        output_volume=float(solid.volume()),
+        output_volume=output_volume,
         input_to_output=input_to_output,
-        hausdorff=max(input_to_output, output_to_input),
+        hausdorff=max(float(np.abs(signed_in).max()), output_to_input),
         pitch=pitch,
         input_faces=len(f),
         output_faces=len(out_f),
+        outset=max(0.0, -level),
+        internal_area=float(internal.mean()),
+        dropped_area=float(dropped.mean()),
+        pinched=pinched,
     )
     log.info("repaired mesh: %s", report.describe())
     return out_v, out_f, report

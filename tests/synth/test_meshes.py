@@ -114,6 +114,25 @@ def test_loader_accepts_a_closed_cube_with_a_sliver_face(tmp_path, ext):
     assert obj.repair is None
 
 
+def test_loader_accepts_a_textured_cube_split_at_uv_seams(tmp_path):
+    box = trimesh.creation.box(extents=(SIDE, SIDE, SIDE))
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in box.vertices]
+    lines += [
+        f"vt {u:.3f} {w:.3f}" for k in range(len(box.faces)) for u, w in ((k / 12, 0), ((k + 1) / 12, 0), (k / 12, 1))
+    ]
+    lines += [
+        "f " + " ".join(f"{v + 1}/{3 * k + j + 1}" for j, v in enumerate(face)) for k, face in enumerate(box.faces)
+    ]
+    folder = tmp_path / "models"
+    folder.mkdir()
+    (folder / "textured.obj").write_text("\n".join(lines) + "\n")
+    loaded = trimesh.load(folder / "textured.obj", force="mesh", process=True)
+    assert not loaded.is_watertight  # trimesh keeps the corners of different UVs apart
+    (obj,) = load_mesh_folder(folder)
+    assert_closed(obj.vertices, obj.faces)
+    assert trimesh.Trimesh(obj.vertices, obj.faces, process=False).volume == pytest.approx(SIDE**3, rel=1e-5)
+
+
 def test_loader_accepts_a_double_sided_cube(tmp_path):
     box = trimesh.creation.box(extents=(SIDE, SIDE, SIDE))  # each face written twice, once per side
     two_sided = trimesh.Trimesh(box.vertices, np.vstack([box.faces, box.faces[:, ::-1]]), process=False)
@@ -161,6 +180,11 @@ def test_non_manifold_fin_is_refused_without_repair_and_removed_with_it(tmp_path
     (obj,) = load_mesh_folder(folder, repair=True, repair_resolution=RESOLUTION)
     assert_closed(obj.vertices, obj.faces)
     assert trimesh.Trimesh(obj.vertices, obj.faces, process=False).volume == pytest.approx(SIDE**3, rel=0.03)
+    report = obj.repair
+    assert report is not None and report.defects.nonmanifold_edges == 1 and report.input_volume is None
+    assert 0 < report.dropped_area < 0.2  # the zero-thickness fin is gone
+    np.testing.assert_allclose(obj.extents, SIDE, atol=2 * report.pitch)  # the fin stood 3 cm out of the cube
+    assert "dropped (thinner than the pitch)" in report.describe()
 
 
 def test_a_flat_sheet_cannot_be_repaired(tmp_path):
@@ -169,7 +193,8 @@ def test_a_flat_sheet_cannot_be_repaired(tmp_path):
     with pytest.raises(SourceDataError, match=r"sheet\.obj: mesh is not watertight.*--repair"):
         load_mesh_folder(folder)
     with pytest.raises(
-        SourceDataError, match=r"sheet\.obj: mesh is open and cannot be repaired: nothing encloses a volume"
+        SourceDataError,
+        match=r"sheet\.obj: mesh is open and cannot be repaired: nothing encloses a volume at a grid pitch",
     ):
         load_mesh_folder(folder, repair=True, repair_resolution=RESOLUTION)
 
