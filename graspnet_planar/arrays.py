@@ -17,5 +17,9 @@ def readonly(array: _A) -> _A:
     return array
 
 
+def open3d_tensor(array: npt.NDArray[Any]) -> Any:
+    """``open3d.core.Tensor(array)``: open3d's type stubs miss the ndarray constructor it has at run time,
+    so the one call that type-checks as ``Any`` lives here (open3d is imported on first use)."""
+    import open3d as o3d
 
-
+    return o3d.core.Tensor(array)  # type: ignore[call-overload]

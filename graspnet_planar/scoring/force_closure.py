@@ -25,6 +25,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from graspnet_planar.arrays import open3d_tensor
 from graspnet_planar.errors import GeometryError
 from graspnet_planar.grasps import Grasps6D
 from graspnet_planar.gripper import GripperSpec
@@ -99,8 +100,8 @@ class MeshContactFinder:
             raise GeometryError(f"mesh face index {int(f.max())} out of range for {len(v)} vertices")
         self._o3d = o3d
         self._scene = o3d.t.geometry.RaycastingScene(nthreads=threads)
-        # open3d's stubs miss Tensor(ndarray); it takes one at run time
-        self._scene.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(f))  # type: ignore[call-overload]
+
+        self._scene.add_triangles(open3d_tensor(v), open3d_tensor(f))
         self._threads = threads
 
     def find_contacts(
@@ -118,7 +119,7 @@ class MeshContactFinder:
         starts = np.concatenate([c - half[:, None] * y, c + half[:, None] * y])  # jaw 0 at −y, jaw 1 at +y
         dirs = np.concatenate([y, -y])
         rays = np.concatenate([starts, dirs], axis=1).astype(np.float32)
-        out = self._scene.cast_rays(self._o3d.core.Tensor(rays), nthreads=self._threads)  # type: ignore[call-overload]
+        out = self._scene.cast_rays(open3d_tensor(rays), nthreads=self._threads)
         t_hit = out["t_hit"].numpy().astype(np.float64)
         normals = out["primitive_normals"].numpy().astype(np.float64)
         reach = np.concatenate([half, half])

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from graspnet_planar.arrays import open3d_tensor
 from graspnet_planar.errors import GeometryError
 
 __all__ = ["MeshRepairReport", "SurfaceDefects", "clean_closed_surface", "repair_watertight", "surface_defects"]
@@ -340,7 +341,7 @@ def _capped_volume(vertices: FloatArray, faces: IntArray) -> float | None:
             return None  # two boundary edges leave one vertex: the loops are ambiguous
         successor[a] = b
     caps = []
-    cap_vertices = []
+    cap_vertices: list[npt.NDArray[np.float64]] = []
     seen: set[int] = set()
     base = len(vertices)
     for start in successor:
@@ -386,30 +387,27 @@ def _raycasting_scene(vertices: FloatArray, faces: IntArray) -> object:
 
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
-        o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),
-        o3d.core.Tensor(np.ascontiguousarray(faces, dtype=np.uint32)),
+        open3d_tensor(np.ascontiguousarray(vertices, dtype=np.float32)),
+        open3d_tensor(np.ascontiguousarray(faces, dtype=np.uint32)),
     )
     return scene
 
 
 def _distances(scene: object, points: FloatArray) -> FloatArray:
-    import open3d as o3d
 
-    query = o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32))
+    query = open3d_tensor(np.ascontiguousarray(points, dtype=np.float32))
     return np.asarray(scene.compute_distance(query).numpy(), dtype=np.float64)  # type: ignore[attr-defined]
 
 
 def _signed_distances(scene: object, points: FloatArray) -> FloatArray:
     """Distances to a watertight scene, negative inside (parity of 3 rays)."""
-    import open3d as o3d
 
-    query = o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32))
+    query = open3d_tensor(np.ascontiguousarray(points, dtype=np.float32))
     return np.asarray(scene.compute_signed_distance(query, nsamples=3).numpy(), dtype=np.float64)  # type: ignore[attr-defined]
 
 
 def _inside_vote(scene: object, points: FloatArray, rays: int, rng: np.random.Generator) -> FloatArray:
     """(n,) fraction of ``rays`` random directions along which a point crosses the surface an odd number of times."""
-    import open3d as o3d
 
     n = len(points)
     odd = np.zeros(n, dtype=np.int64)
@@ -417,7 +415,7 @@ def _inside_vote(scene: object, points: FloatArray, rays: int, rng: np.random.Ge
         directions = rng.normal(size=(n, 3))
         directions /= np.linalg.norm(directions, axis=1, keepdims=True)
         query = np.hstack([points, directions]).astype(np.float32)
-        hits = scene.count_intersections(o3d.core.Tensor(query)).numpy()  # type: ignore[attr-defined]
+        hits = scene.count_intersections(open3d_tensor(query)).numpy()  # type: ignore[attr-defined]
         odd += np.asarray(hits, dtype=np.int64) % 2
     return odd / rays
 

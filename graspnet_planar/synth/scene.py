@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from graspnet_planar.arrays import open3d_tensor
 from graspnet_planar.errors import GeometryError
 from graspnet_planar.geometry.rotations import rigid_inverse
 from graspnet_planar.synth.objects import SynthObject
@@ -85,12 +86,12 @@ def meshes_overlap(
         return True
     for inner, inner_pose, outer, outer_pose in ((a, pose_a, b, pose_b), (b, pose_b, a, pose_a)):
         scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(  # open3d's stubs miss Tensor(ndarray); it takes one at run time
-            o3d.core.Tensor(np.ascontiguousarray(outer.vertices, dtype=np.float32)),  # type: ignore[call-overload]
-            o3d.core.Tensor(np.ascontiguousarray(outer.faces, dtype=np.uint32)),  # type: ignore[call-overload]
+        scene.add_triangles(
+            open3d_tensor(np.ascontiguousarray(outer.vertices, dtype=np.float32)),
+            open3d_tensor(np.ascontiguousarray(outer.faces, dtype=np.uint32)),
         )
         probe = (rigid_inverse(outer_pose) @ inner_pose)[:3] @ np.append(inner.vertices[0], 1.0)
-        occupancy = scene.compute_occupancy(o3d.core.Tensor(probe[None].astype(np.float32)))  # type: ignore[call-overload]
+        occupancy = scene.compute_occupancy(open3d_tensor(probe[None].astype(np.float32)))
         if occupancy.numpy()[0] > 0.5:
             return True
     return False
