@@ -58,7 +58,10 @@ SCHEMA_VERSION = 1
 #: The metadata file at the submission root.
 META_NAME = "submission.json"
 
-_VIEW_NAME = re.compile(r"^scene_(\d{4})/([A-Za-z0-9_-]+)/(\d{4})\.npy$")
+#: A view file's name. ASCII digits only (``\d`` would take any Unicode digit: a full-width
+#: ``０000.npy`` would count as view 0) and matched with ``fullmatch`` (``$`` accepts a trailing
+#: newline), so one (scene, camera, view) has exactly one spelling.
+_VIEW_NAME = re.compile(r"scene_([0-9]{4})/([A-Za-z0-9_-]+)/([0-9]{4})\.npy", re.ASCII)
 _ZIP_METHODS = (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED, zipfile.ZIP_BZIP2, zipfile.ZIP_LZMA)
 _RECT_GRASP_DEPTH = 0.02  # both rect formats put the grasp point 0.02 m before the fingertips
 
@@ -442,8 +445,12 @@ class Submission:
         self._entries = self._scan_folder() if archive is None else self._scan_zip(archive)
         self._views: dict[tuple[int, str, int], str] = {}
         for name in sorted(self._entries):
-            if m := _VIEW_NAME.match(name):
-                self._views[(int(m[1]), m[2], int(m[3]))] = name
+            if m := _VIEW_NAME.fullmatch(name):
+                key = (int(m[1]), m[2], int(m[3]))
+                if (first := self._views.get(key)) is not None:  # cannot happen with the pattern above; kept as a rule
+                    self._refuse(name, f"names the same view as {first}; refused")
+                    continue
+                self._views[key] = name
             elif name != META_NAME:
                 self._problems.append(Problem(name, None, "unexpected file (a submission holds only submission.json "
                                                           "and scene_XXXX/<camera>/NNNN.npy files)"))  # fmt: skip
@@ -537,7 +544,7 @@ class Submission:
         unsafe = {i.filename: _unsafe_name(i.filename) for i in infos}
         names = [i.filename for i in infos if not unsafe[i.filename] and not i.is_dir()]
         tops, prefix = {n.split("/", 1)[0] for n in names}, ""
-        if len(tops) == 1 and all("/" in n for n in names) and not re.fullmatch(r"scene_\d{4}", top := tops.pop()):
+        if len(tops) == 1 and all("/" in n for n in names) and not re.fullmatch(r"scene_[0-9]{4}", top := tops.pop()):
             prefix = top + "/"  # the zip of a folder, folder name included
 
         def rel(info: zipfile.ZipInfo) -> str:

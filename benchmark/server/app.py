@@ -425,7 +425,7 @@ def create_app(config: ServerConfig) -> FastAPI:
         services.phase_or_404(config, phase)
         length = request.headers.get("content-length")
         if length is not None:
-            if not length.isdigit():
+            if not (length.isascii() and length.isdigit()):
                 raise ServiceError("bad Content-Length")
             if int(length) > limit:
                 raise TooLarge(
@@ -583,7 +583,7 @@ def create_app(config: ServerConfig) -> FastAPI:
             raise Unauthorized("log in to submit")
         length = request.headers.get("content-length")
         slack = 64 * 2**10  # the form's other fields and multipart boundaries
-        if length is not None and length.isdigit() and int(length) > limit + slack:
+        if length is not None and length.isascii() and length.isdigit() and int(length) > limit + slack:
             raise TooLarge(f"upload over the limit of {config.upload_limit_mb} MiB", limit_bytes=limit)
         counted = Request(request.scope, receive=_counting(request.receive, limit + slack))
         try:

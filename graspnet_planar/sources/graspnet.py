@@ -462,7 +462,7 @@ class GraspNetDataset:
         """Scene ids present on disk, sorted."""
         out = []
         for p in (self.root / "scenes").iterdir():
-            if p.is_dir() and p.name.startswith("scene_") and p.name[6:].isdigit():
+            if p.is_dir() and p.name.startswith("scene_") and p.name[6:].isascii() and p.name[6:].isdigit():
                 out.append(int(p.name[6:]))
         return sorted(out)
 
@@ -471,7 +471,7 @@ class GraspNetDataset:
         folder = _camera_dir(self.root, scene, camera) / "annotations"
         if not folder.is_dir():
             raise SourceDataError(f"{folder}: annotations folder is missing (scene {scene}, camera {camera})")
-        return sorted(int(p.stem) for p in folder.glob("*.xml") if p.stem.isdigit())
+        return sorted(int(p.stem) for p in folder.glob("*.xml") if p.stem.isascii() and p.stem.isdigit())
 
     def object_ids(self, scene: int) -> list[int]:
         """``object_id_list.txt``: the scene's object ids (0-based), in file order."""

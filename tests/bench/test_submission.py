@@ -653,3 +653,54 @@ def test_cli_validate(ds, tiny_tree, tmp_path) -> None:
     result = CliRunner().invoke(bench, ["validate", str(good), "--camera", CAMERA, "--split", "custom"])
     assert result.exit_code == 2 and "--split custom needs --scenes" in result.output
     shutil.rmtree(bad)
+
+
+# ----------------------------------------------------------------------------- hardening (issue 15, case 2)
+def _good_row() -> np.ndarray:
+    k = CameraIntrinsics.realsense()
+    return FORMATS["planar-v1"].from_grasps(random_planar(np.random.default_rng(1), 1, k), k, 0.02)
+
+
+@pytest.mark.parametrize("digit", ["\uff10", "\u0660", "\u09e6"])  # full-width, Arabic-Indic, Bengali zero
+def test_case2_look_alike_digits_do_not_shadow_a_view(digit, tmp_path) -> None:
+    """A view name with a non-ASCII digit is an unexpected file, never view 0; the real 0000.npy is checked."""
+    bad = np.repeat(_good_row(), 3, axis=0)
+    bad[:, 2] = np.nan
+    root = single_view(tmp_path, "planar-v1", bad)
+    np.save(root / "scene_0000" / CAMERA / f"{digit}000.npy", _good_row().astype(np.float32), allow_pickle=False)
+    for path in (root, zip_folder(root, tmp_path / "p.zip")):
+        with Submission.open(path) as sub:
+            assert list(sub.files().values()) == [view_path(0, CAMERA, 0)]
+        report = validate_one(path)
+        files = {p.file for p in report}
+        assert f"scene_0000/{CAMERA}/{digit}000.npy" in files  # refused as an unexpected file
+        assert view_path(0, CAMERA, 0) in files  # and the NaN rows of the real file are reported
+        assert any("non-finite" in p.message for p in report if p.file == view_path(0, CAMERA, 0))
+
+
+def test_case2_look_alike_scene_folder_and_trailing_newline_names_are_refused(tmp_path) -> None:
+    """``scene_０000`` is not scene 0, and ``0000.npy\\n`` (``$`` matches before a newline) is not view 0."""
+    entries = valid_entries(tmp_path)
+    good = dict(entries)[view_path(0, CAMERA, 0)]
+    nan = io_npy(np.full((2, 7), np.nan, np.float32))
+    path = make_zip(tmp_path / "s.zip", [
+        ("submission.json", dict(entries)["submission.json"]),
+        (view_path(0, CAMERA, 0), nan),
+        (view_path(0, CAMERA, 0) + "\n", good),
+        (f"scene_\uff10000/{CAMERA}/0000.npy", good),
+    ])  # fmt: skip
+    with Submission.open(path) as sub:
+        assert sub.files() == {(0, CAMERA, 0): view_path(0, CAMERA, 0)}
+        report = validate(sub, scenes=[0], camera=CAMERA, views={0: [0]})
+    messages = {(p.file, p.message.split(" (")[0]) for p in report if p.row is None}
+    assert (view_path(0, CAMERA, 0) + "\n", "unexpected file") in messages
+    assert (f"scene_\uff10000/{CAMERA}/0000.npy", "unexpected file") in messages
+    assert any(p.file == view_path(0, CAMERA, 0) and "non-finite" in p.message for p in report)
+
+
+def io_npy(array: np.ndarray) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.save(buf, array, allow_pickle=False)
+    return buf.getvalue()
