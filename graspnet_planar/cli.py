@@ -129,6 +129,7 @@ def synth(out: str, scenes: str, views: int, objects_per_scene: int, num_objects
 
     from tqdm import tqdm
 
+    from graspnet_planar.executors import make_executor
     from graspnet_planar.ranges import parse_id_ranges
     from graspnet_planar.synth.generate import SynthConfig, generate_dataset, load_objects
 
@@ -141,11 +142,12 @@ def synth(out: str, scenes: str, views: int, objects_per_scene: int, num_objects
     n_objects = len(load_objects(config))
     t0 = time.perf_counter()
     with (
+        make_executor("local", jobs=jobs) as pool,  # its workers end with this command, however it ends
         tqdm(total=n_objects, desc="objects", unit="obj") as bar_o,
         tqdm(total=len(config.scenes), desc="scenes", unit="scene") as bar_s,
     ):
         summary = generate_dataset(
-            out, config, jobs=jobs, on_object=lambda _: bar_o.update(), on_scene=lambda _: bar_s.update()
+            out, config, executor=pool, on_object=lambda _: bar_o.update(), on_scene=lambda _: bar_s.update()
         )
     click.echo(
         f"wrote {out}: {summary['objects']} objects ({summary['label_points']:,} label points, "
