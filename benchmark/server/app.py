@@ -237,6 +237,8 @@ def create_app(config: ServerConfig) -> FastAPI:
         raise
     sessions = db.session_factory(engine)
     store = ArtefactStore(config.artefacts)
+    services.fail_retired_jobs(sessions, config)  # jobs of phases the host removed end as failed, with a reason
+    store.remove_stale_parts()  # uploads a killed server left in artefacts/tmp/
     limit = config.upload_limit_bytes
 
     @contextlib.asynccontextmanager
@@ -464,9 +466,9 @@ def create_app(config: ServerConfig) -> FastAPI:
     def api_submissions(request: Request, phase: str | None = None) -> dict[str, Any]:
         with sessions() as session:
             team = services.authenticate(session, _bearer(request))
-            if phase is not None:
-                services.phase_or_404(config, phase)
             subs = services.list_submissions(session, team, phase)
+            if phase is not None and not subs:  # a retired phase's name still lists the team's submissions
+                services.phase_or_404(config, phase)
             return {"submissions": [_jsonable(services.submission_view(session, config, s, viewer=team)) for s in subs]}
 
     @app.get(f"{API_PREFIX}/submissions/{{public_id}}")

@@ -30,6 +30,8 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import difflib
+import hashlib
+import json
 import os
 import re
 import tomllib
@@ -51,11 +53,24 @@ _SLUG = re.compile(r"^[a-z0-9][a-z0-9_-]{0,62}$")
 _VISIBILITY = ("public", "blind")
 
 
-def derived_evaluator_version(protocols: list[str] | tuple[str, ...]) -> str:
-    """``"<benchmark package version>+<protocol names>"``: changes when the scorer or a protocol does."""
+def derived_evaluator_version(
+    protocols: list[str] | tuple[str, ...], scene_sets: list[tuple[int, ...]] | tuple[tuple[int, ...], ...] = ()
+) -> str:
+    """``"<benchmark package version>+<protocol names>[+scenes.<digest>]"``.
+
+    Changes when the scorer, a protocol, or the scenes scored by a phase change (``scene_sets``: each
+    phase's ``(protocol, scenes)`` is what makes its results comparable; the digest is the first 8 hex
+    digits of a SHA-256 over the sorted set of those pairs, given as ``protocols[i]`` with
+    ``scene_sets[i]``). Results of one version were therefore computed over the same scenes.
+    """
     from benchmark import __version__
 
-    return f"{__version__}+{'+'.join(sorted(set(protocols)))}"
+    version = f"{__version__}+{'+'.join(sorted(set(protocols)))}"
+    if scene_sets:
+        pairs = sorted({(p, tuple(sorted(s))) for p, s in zip(protocols, scene_sets, strict=True)})
+        digest = hashlib.sha256(json.dumps(pairs).encode()).hexdigest()[:8]
+        version += f"+scenes.{digest}"
+    return version
 
 
 @dataclass(frozen=True)
@@ -409,7 +424,8 @@ class _Parser:
             database=self.database(self.string(server, "database", "server", "sqlite:///server-data/bench.db")),
             artefacts=self.path(self.string(server, "artefacts", "server", "server-data/artefacts")),
             upload_limit_mb=self.integer(server, "upload_limit_mb", "server", 512, 1),
-            evaluator_version=version or derived_evaluator_version([p.protocol for p in phases]),
+            evaluator_version=version or derived_evaluator_version([p.protocol for p in phases],
+                                                                    [p.scenes for p in phases]),
             queue=queue_config,
             phases=phases,
             path=None if self.source == "config" else Path(self.source),

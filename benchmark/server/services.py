@@ -44,6 +44,7 @@ import csv
 import dataclasses
 import datetime
 import io
+import json
 import logging
 import os
 import re
@@ -87,12 +88,13 @@ from graspnet_planar.sources.graspnet import SPLITS
 
 __all__ = [
     "ClaimedJob", "Conflict", "Forbidden", "Invalid", "NotFound", "PhaseClosed", "QuotaExceeded", "ServiceError",
-    "TooLarge", "Unauthorized", "accept_submission", "authenticate", "cancel_submission", "claim_job",
-    "complete_job", "create_team", "fail_job", "freeze_phase", "get_submission", "get_team", "heartbeat", "issue_token",
-    "leaderboard", "leaderboard_columns", "leaderboard_csv", "list_phases", "list_submissions", "list_teams",
-    "me_view", "metrics_from_report", "phase_or_404", "phase_view", "quota_status", "register_worker",
-    "release_job", "requeue_stale", "rerun", "reveal_phase", "revoke_tokens", "scores_visible", "status",
-    "submission_report", "submission_view", "submissions_for_host", "worker_heartbeat", "worker_stopped",
+    "TooLarge", "Unauthorized", "accept_submission", "authenticate", "cancel_submission", "claim_job", "comparable",
+    "complete_job", "configured_phase", "create_team", "fail_job", "fail_retired_jobs", "freeze_phase",
+    "get_submission", "get_team", "heartbeat", "issue_token", "leaderboard", "leaderboard_columns", "leaderboard_csv",
+    "list_phases", "list_submissions", "list_teams", "me_view", "metrics_from_report", "phase_or_404", "phase_view",
+    "quota_status", "register_worker", "release_job", "requeue_stale", "rerun", "retired_error", "reveal_phase",
+    "revoke_tokens", "scores_visible", "status", "submission_report", "submission_view", "submissions_for_host",
+    "worker_heartbeat", "worker_stopped",
 ]  # fmt: skip
 
 log = logging.getLogger(__name__)
@@ -218,6 +220,17 @@ def phase_or_404(config: ServerConfig, name: str) -> PhaseConfig:
         if phase.name == name:
             return phase
     raise NotFound(f"no phase {name!r}")
+
+
+def configured_phase(config: ServerConfig, name: str) -> PhaseConfig | None:
+    """The phase named ``name``, or None when the config no longer has it (a *retired* phase)."""
+    return next((p for p in config.phases if p.name == name), None)
+
+
+def retired_error(phase: str) -> str:
+    """What a participant reads on a job of a phase the host removed from the config."""
+    return (f"phase {phase!r} was retired by the host (it is no longer part of this benchmark), so this "
+            "submission will not be scored; ask the host if you expected it to be")  # fmt: skip
 
 
 def _phase(config: ServerConfig, phase: PhaseConfig | str) -> PhaseConfig:
@@ -578,12 +591,15 @@ def submission_view(session: Session, config: ServerConfig, sub: Submission, *, 
     ``started_at``, ``finished_at``, ``queue_position`` (1-based among the queued jobs of its
     evaluator version; None unless queued), ``attempts``, ``max_attempts``, ``public_error``,
     ``problems``, ``evaluator_version``, ``scores`` (flat metrics at the configured evaluator
-    version, percent; None while unscored or hidden), ``scores_hidden``; for the host also
+    version, percent; None while unscored or hidden), ``scores_hidden``, ``phase_retired`` (the
+    phase is no longer in the config: still listed, scores shown to the host only); for the host also
     ``host_log`` and ``results`` (every evaluator version's metrics).
     """
-    phase = phase_or_404(config, sub.phase)
+    phase = configured_phase(config, sub.phase)
     job = _latest_job(session, sub.id)
-    visible = scores_visible(session, phase, viewer)
+    # a retired phase's visibility is unknown now (it may have been blind): only the host sees its scores
+    privileged = viewer is not None and viewer.privileged
+    visible = privileged if phase is None else scores_visible(session, phase, viewer)
     result = _result(session, sub.id, config.evaluator_version)
     team = session.get(Team, sub.team_id)
     view = {
@@ -597,7 +613,9 @@ def submission_view(session: Session, config: ServerConfig, sub: Submission, *, 
         "public_error": sub.public_error, "problems": sub.problems or [],
         "evaluator_version": config.evaluator_version,
         "scores": dict(result.metrics) if result is not None and visible else None,
-        "scores_hidden": not visible,
+        "scores_comparable": (None if result is None or phase is None else
+                              comparable(phase, result.report.get("scenes"), result.report.get("protocol"))),
+        "scores_hidden": not visible, "phase_retired": phase is None,
     }  # fmt: skip
     if viewer is not None and viewer.privileged:
         jobs = session.scalars(select(Job).where(Job.submission_id == sub.id).order_by(Job.id))
@@ -618,7 +636,10 @@ def submission_report(
     NotFound
         Not scored at this version yet, or its scores are hidden from ``viewer`` (blind phase).
     """
-    if not scores_visible(session, phase_or_404(config, sub.phase), viewer):
+    phase = configured_phase(config, sub.phase)
+    if phase is None and not (viewer is not None and viewer.privileged):
+        raise NotFound(f"no report (phase {sub.phase!r} was retired by the host)")
+    if phase is not None and not scores_visible(session, phase, viewer):
         raise NotFound("no report (scores of this phase are hidden until the host reveals them)")
     result = _result(session, sub.id, config.evaluator_version)
     if result is None:
@@ -672,6 +693,23 @@ def metrics_from_report(report: dict[str, Any]) -> dict[str, float]:
     return out
 
 
+def comparable(phase: PhaseConfig, scenes: Any, protocol: Any) -> bool:
+    """Whether a result computed over ``scenes`` with ``protocol`` (a report's ``"scenes"`` and
+    ``"protocol"``) may be ranked with the phase's current results: the same scene set and the same
+    protocol parameters. A report without those keys (not written by the scorer) is not judged."""
+    if scenes is not None:
+        try:
+            if sorted(int(s) for s in scenes) != list(phase.scenes):
+                return False
+        except (TypeError, ValueError):
+            return False
+    if protocol is not None:
+        want = json.dumps(phase.protocol_object.to_dict(), sort_keys=True)
+        if json.dumps(protocol, sort_keys=True) != want:
+            return False
+    return True
+
+
 def leaderboard_columns(phase: PhaseConfig) -> list[dict[str, str]]:
     """The score columns of a phase: overall AP, AP0.8, AP0.4, then per GraspNet split the phase covers."""
     splits = ["all"] + [s for s in _SPLIT_ORDER if any(scene in SPLITS[s] for scene in phase.scenes)]
@@ -694,7 +732,9 @@ def leaderboard(
     -------
     dict
         ``phase``, ``camera``, ``protocol``, ``evaluator_version``, ``generated_at``, ``columns``
-        (``key``, ``split``, ``metric``, ``title``), ``hidden`` (blind and unrevealed) and ``rows``
+        (``key``, ``split``, ``metric``, ``title``), ``hidden`` (blind and unrevealed),
+        ``not_comparable`` (results left out: computed over another scene set or protocol than the
+        phase's current ones, see :func:`comparable`) and ``rows``
         (``rank`` — None for baselines —, ``team``, ``method``, ``paper_url``, ``code_url``,
         ``extra_data``, ``baseline``, ``submitted_at``, ``submission_id``, ``scores``); no rows
         for non-hosts while hidden.
@@ -718,7 +758,8 @@ def leaderboard(
     if not visible:
         return board
     found = session.execute(
-        select(Submission, Result.metrics, Team.name, Team.is_host, Team.is_admin)
+        select(Submission, Result.metrics, Result.report["scenes"], Result.report["protocol"], Team.name,
+               Team.is_host, Team.is_admin)
         .join(Result, (Result.submission_id == Submission.id) & (Result.evaluator_version == config.evaluator_version))
         .join(Team, Team.id == Submission.team_id)
         .where(Submission.phase == phase.name, Submission.camera == camera,
@@ -731,7 +772,11 @@ def leaderboard(
 
     best: dict[int, tuple[Submission, dict[str, float]]] = {}
     baselines, names = [], {}
-    for sub, metrics, name, is_host, is_admin in found:
+    board["not_comparable"] = 0
+    for sub, metrics, scenes, protocol, name, is_host, is_admin in found:
+        if not comparable(phase, scenes, protocol):  # scored over other scenes or another protocol: never ranked
+            board["not_comparable"] += 1
+            continue
         names[sub.team_id] = name
         if sub.is_baseline:
             baselines.append((sub, metrics))
@@ -891,10 +936,12 @@ def claim_job(
     with session_factory() as session, write_transaction(session):
         q = (
             select(Job)
-            .where(Job.status == "queued", Job.evaluator_version == config.evaluator_version)
+            .join(Submission, Submission.id == Job.submission_id)
+            .where(Job.status == "queued", Job.evaluator_version == config.evaluator_version,
+                   Submission.phase.in_([p.name for p in config.phases]))  # never a retired phase's job
             .order_by(Job.priority.desc(), Job.id)
             .limit(1)
-        )
+        )  # fmt: skip
         job = session.scalar(_locked(session, q, skip_locked=True))
         if job is None:
             return None
@@ -1065,6 +1112,40 @@ def requeue_stale(
     return n
 
 
+def fail_retired_jobs(
+    session_factory: sessionmaker[Session], config: ServerConfig, *, now: datetime.datetime | None = None
+) -> int:
+    """Queued and running jobs of phases no longer in ``config`` end as failed, with :func:`retired_error`.
+
+    Called at server start-up and by every worker before it claims: a worker never claims (or dies
+    on) such a job, and a worker still scoring one under an old config loses its lease. Returns how
+    many jobs were failed.
+    """
+    now = _now(now)
+    names = [p.name for p in config.phases]
+    n = 0
+    with session_factory() as session, write_transaction(session):
+        q = (
+            select(Job)
+            .join(Submission, Submission.id == Job.submission_id)
+            .where(Job.status.in_(("queued", "running")), Submission.phase.not_in(names))
+            .order_by(Job.id)
+        )
+        for job in session.scalars(_locked(session, q, skip_locked=True)).all():
+            sub = session.get(Submission, job.submission_id)
+            phase = sub.phase if sub is not None else "?"
+            _append_log(job, f"phase {phase!r} is not in the config; the job failed", now)
+            job.status, job.finished_at, job.lease = "failed", now, None
+            job.public_error = retired_error(phase)
+            session.execute(update(Worker).where(Worker.current_job_id == job.id).values(current_job_id=None))
+            session.flush()
+            _sync_submission(session, job.submission_id, now)
+            n += 1
+    if n:
+        log.warning("%d queued or running jobs of retired phases failed", n)
+    return n
+
+
 def register_worker(
     session_factory: sessionmaker[Session], worker_id: str, *, hostname: str, pid: int, evaluator_version: str
 ) -> None:
@@ -1125,6 +1206,9 @@ def rerun(
         if submission_ids is not None and (missing := wanted - {s.public_id for s in subs}):
             raise NotFound(f"no such (or cancelled) submission{'s' * (len(missing) > 1)}: {', '.join(sorted(missing))}")
         for sub in subs:
+            if configured_phase(config, sub.phase) is None:
+                log.info("re-run: submission %s skipped: phase %r is retired", sub.public_id, sub.phase)
+                continue
             active_q = select(func.count(Job.id)).where(
                 Job.submission_id == sub.id, Job.evaluator_version == version, Job.status.in_(("queued", "running"))
             )

@@ -5,13 +5,21 @@ then renamed to ``<root>/<sha256[:2]>/<sha256>.zip`` with read-only permissions.
 uploaded twice are stored once. The size cap is enforced while streaming: the first chunk over
 the limit stops the upload, removes the temporary file and raises :class:`UploadTooLarge`, so
 nothing past the cap is ever written. A crash leaves at most a file in ``tmp/``, never a
-half-written artefact under its final name.
+half-written artefact under its final name, and :meth:`ArtefactStore.remove_stale_parts` (run when
+the server starts) removes such leftovers.
+
+Every temporary ``*.part`` file is held under an exclusive ``flock`` by the process receiving it,
+from its creation until it is stored or dropped (validation included). The kernel drops the lock
+when that process ends, however it ends, so a ``.part`` file whose lock can be taken belongs to no
+live upload: that is what "stale" means here (no age guess; another server process sharing the
+store keeps its uploads).
 """
 
 from __future__ import annotations
 
 import contextlib
 import hashlib
+import logging
 import os
 import re
 import stat
@@ -24,6 +32,8 @@ from benchmark.server.errors import TooLarge
 from graspnet_planar.errors import OutputError, SubmissionError
 
 __all__ = ["ArtefactStore", "PendingUpload", "UploadTooLarge", "zip_folder"]
+
+log = logging.getLogger(__name__)
 
 _SHA256 = re.compile(r"^[0-9a-f]{64}$")
 
@@ -44,6 +54,7 @@ class PendingUpload:
         self.store, self.limit_bytes = store, int(limit_bytes)
         store.tmp.mkdir(parents=True, exist_ok=True)
         fd, name = tempfile.mkstemp(prefix="upload-", suffix=".part", dir=store.tmp)
+        self._lock = _lock(fd)  # held until commit/discard: marks the file as a live upload
         self._fh: object | None = os.fdopen(fd, "wb")
         self.path = Path(name)
         self.size = 0
@@ -100,7 +111,14 @@ class PendingUpload:
             os.replace(self.path, final)
         self.committed = True
         self.path = final
+        self._unlock()
         return final
+
+    def _unlock(self) -> None:
+        if self._lock is not None:
+            fd, self._lock = self._lock, None
+            with contextlib.suppress(OSError):
+                os.close(fd)
 
     def discard(self) -> None:
         """Drop the temporary file (no-op after :meth:`commit`)."""
@@ -110,6 +128,7 @@ class PendingUpload:
                 fh.close()  # type: ignore[attr-defined]
         if not self.committed:
             self.path.unlink(missing_ok=True)
+        self._unlock()
 
     def __enter__(self) -> PendingUpload:
         return self
@@ -117,6 +136,21 @@ class PendingUpload:
     def __exit__(self, exc_type: object, *rest: object) -> None:
         if exc_type is not None or not self.committed:
             self.discard()
+
+
+def _lock(fd: int) -> int | None:
+    """A second descriptor of the open file ``fd`` holding an exclusive ``flock`` (None where there is none)."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no lock; stale files are then never removed automatically
+        return None
+    dup = os.dup(fd)  # its own descriptor: closing the write handle at finish() keeps the lock
+    try:
+        fcntl.flock(dup, fcntl.LOCK_EX)
+    except OSError:
+        os.close(dup)
+        return None
+    return dup
 
 
 def _mib(n: int) -> str:
@@ -149,6 +183,36 @@ class ArtefactStore:
     def exists(self, sha256: str) -> bool:
         """Whether the artefact is stored."""
         return self.path(sha256).is_file()
+
+    def remove_stale_parts(self) -> int:
+        """Remove the ``tmp/*.part`` files of uploads whose process is gone (their lock is free).
+
+        Run at server start-up: a server killed during an upload leaves its ``.part`` file behind.
+        Files of live uploads (any process sharing this store) are kept. Returns how many were removed.
+        """
+        try:
+            import fcntl
+        except ImportError:
+            return 0
+        removed = 0
+        for part in sorted(self.tmp.glob("*.part")) if self.tmp.is_dir() else []:
+            try:
+                fd = os.open(part, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+            except OSError:
+                continue
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:  # locked: an upload in progress
+                os.close(fd)
+                continue
+            try:
+                part.unlink(missing_ok=True)
+                removed += 1
+            finally:
+                os.close(fd)
+        if removed:
+            log.warning("removed %d stale upload files from %s (uploads interrupted by a crash)", removed, self.tmp)
+        return removed
 
     def begin(self, limit_bytes: int) -> PendingUpload:
         """Start receiving an upload of at most ``limit_bytes``."""

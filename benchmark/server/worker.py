@@ -107,7 +107,11 @@ class _Worker:
 
     def run_job(self, job: services.ClaimedJob) -> str:
         """Score one claimed job; returns the outcome (done, invalid, retry, lost, released)."""
-        phase = self.config.phase(job.phase)
+        phase = services.configured_phase(self.config, job.phase)
+        if phase is None:  # retired between the claim and now (claim_job only takes configured phases)
+            ok = services.fail_job(self.sessions, job.job_id, job.lease, public_error=services.retired_error(job.phase),
+                                   host_log=f"phase {job.phase!r} is not in this worker's config", retryable=False)
+            return "retired" if ok else "lost"
         task = {
             "ground_truth": str(self.config.ground_truth), "artefact": str(job.artefact), "camera": job.camera,
             "scenes": list(phase.scenes), "split": phase.split, "protocol": phase.protocol, "jobs": self.jobs,
@@ -241,6 +245,7 @@ def run_worker(
         while not worker.stopping():
             try:
                 services.requeue_stale(worker.sessions, config)
+                services.fail_retired_jobs(worker.sessions, config)
                 job = services.claim_job(worker.sessions, wid, config)
                 if job is None:
                     if once or until_empty:

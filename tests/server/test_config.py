@@ -87,9 +87,10 @@ def test_full_file(tmp_path):
     assert dev.start == dt.datetime(2026, 11, 1, tzinfo=dt.UTC)  # a string date-time works too
     assert dev.is_open(dt.datetime(2026, 11, 30, 23, 59, tzinfo=dt.UTC))
     assert not dev.is_open(dt.datetime(2026, 12, 1, tzinfo=dt.UTC))  # the end is exclusive
-    # empty evaluator_version: derived from the package version and the protocols
-    assert cfg.evaluator_version == derived_evaluator_version(["graspnet-planar-v1", "graspnet-1billion-v1"])
-    assert cfg.evaluator_version == f"{__version__}+graspnet-1billion-v1+graspnet-planar-v1"
+    # empty evaluator_version: derived from the package version, the protocols and each phase's scenes
+    assert cfg.evaluator_version == derived_evaluator_version([p.protocol for p in cfg.phases],
+                                                              [p.scenes for p in cfg.phases])  # fmt: skip
+    assert cfg.evaluator_version.startswith(f"{__version__}+graspnet-1billion-v1+graspnet-planar-v1+scenes.")
     with pytest.raises(ConfigError, match="unknown phase 'nope'; phases: test, dev"):
         cfg.phase("nope")
 

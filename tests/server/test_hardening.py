@@ -1,0 +1,198 @@
+"""Issue 15's hardening cases, one test (or a few) per case, each named after it: what a hostile
+participant, a changing host and a killed job broke."""
+
+from __future__ import annotations
+
+from sqlalchemy import select
+
+from benchmark.server import services
+from benchmark.server.db import Job, Submission
+
+from .conftest import page_login, phase
+
+
+def auth(token: str) -> dict[str, str]:
+    return {"Authorization": f"Bearer {token}"}
+
+
+def upload(client, token, path, phase_name="open", **params):
+    headers = {**auth(token), "Content-Type": "application/zip"}
+    return client.post(
+        f"/api/v1/phases/{phase_name}/submissions", content=path.read_bytes(), headers=headers, params=params
+    )
+
+
+def app_client(config):
+    from fastapi.testclient import TestClient
+
+    from benchmark.server.app import create_app
+
+    return TestClient(create_app(config))
+
+
+def without_phase(config, name: str):
+    """The same benchmark after the host removed phase ``name`` from its TOML."""
+    return config.with_changes(phases=tuple(p for p in config.phases if p.name != name))
+
+
+# ----------------------------------------------------------------------------- case 1: retired phase
+def test_case1_retired_phase_stays_listed_and_its_jobs_fail_with_a_reason(db_url, server_config, bench,
+                                                                           make_submission):  # fmt: skip
+    from benchmark.server.worker import run_worker
+
+    b = bench(server_config(db_url, phases=[phase("open", scenes=[0]), phase("quota", scenes=[0])]))
+    token = b.team("alpha")
+    host = b.team("host", is_host=True)
+    with app_client(b.config) as client:
+        retired = upload(client, token, make_submission(scenes=(0,)), "quota")
+        assert retired.status_code == 202, retired.text
+        kept = upload(client, token, make_submission(scenes=(0,), seed=1), "open")
+        assert kept.status_code == 202, kept.text
+    retired_id, kept_id = retired.json()["id"], kept.json()["id"]
+
+    new = without_phase(b.config, "quota")  # the host restarts with a config that no longer has 'quota'
+    # a worker on the new config scores what it can and never dies on the retired phase's job
+    assert run_worker(new, worker_id="w-new", until_empty=True, poll_s=0.1) == 1
+    with b.sessions() as s:
+        job = s.scalars(select(Job).join(Submission).where(Submission.public_id == retired_id)).one()
+        assert job.status == "failed" and "retired" in job.public_error
+
+    with app_client(new) as client:
+        listed = client.get("/api/v1/submissions", headers=auth(token))
+        assert listed.status_code == 200, listed.text
+        views = {v["id"]: v for v in listed.json()["submissions"]}
+        assert set(views) == {retired_id, kept_id}
+        gone = views[retired_id]
+        assert gone["phase_retired"] is True and gone["status"] == "failed"
+        assert "phase 'quota' was retired by the host" in gone["public_error"]
+        assert gone["scores"] is None
+        assert views[kept_id]["phase_retired"] is False and views[kept_id]["status"] == "finished"
+        by_phase = client.get("/api/v1/submissions", params={"phase": "quota"}, headers=auth(token))
+        assert by_phase.status_code == 200 and [v["id"] for v in by_phase.json()["submissions"]] == [retired_id]
+        one = client.get(f"/api/v1/submissions/{retired_id}", headers=auth(token))
+        assert one.status_code == 200 and one.json()["phase_retired"] is True
+        assert client.get(f"/api/v1/submissions/{retired_id}/report", headers=auth(token)).status_code == 404
+        assert client.get(f"/api/v1/submissions/{retired_id}", headers=auth(host)).json()["phase_retired"] is True
+        page_login(client, token)
+        page = client.get("/submissions")
+        assert page.status_code == 200 and "phase retired" in page.text and retired_id[:12] in page.text
+        detail = client.get(f"/submissions/{retired_id}")
+        assert detail.status_code == 200 and "phase retired" in detail.text and "was retired by the host" in detail.text
+    # a re-run of everything skips the retired phase's submission
+    with b.sessions() as s:
+        assert services.rerun(s, new, evaluator_version="next") == 1
+
+
+def test_case1_running_job_of_a_retired_phase_fails_at_server_start(db_url, server_config, bench, make_submission):
+    b = bench(server_config(db_url, phases=[phase("open", scenes=[0]), phase("quota", scenes=[0])]))
+    token = b.team("alpha")
+    with app_client(b.config) as client:
+        sub = upload(client, token, make_submission(scenes=(0,)), "quota").json()["id"]
+    claimed = services.claim_job(b.sessions, "old-worker", b.config)  # a worker on the old config holds it
+    assert claimed is not None and claimed.phase == "quota"
+    with app_client(without_phase(b.config, "quota")) as client:  # the server restarts without the phase
+        view = client.get(f"/api/v1/submissions/{sub}", headers=auth(token)).json()
+    assert view["status"] == "failed" and "retired" in view["public_error"]
+    assert services.heartbeat(b.sessions, claimed.job_id, claimed.lease) is False  # the old worker lost it
+    assert services.claim_job(b.sessions, "new-worker", b.config) is None  # and nothing is requeued
+
+
+
+
+
+# ----------------------------------------------------------------------------- case 3: scene sets
+def test_case3_derived_evaluator_version_follows_the_scene_list():
+    from benchmark.server.config import derived_evaluator_version
+
+    two = derived_evaluator_version(["graspnet-1billion-v1"], [(0, 1)])
+    assert derived_evaluator_version(["graspnet-1billion-v1"], [(1, 0)]) == two  # a set, not a list
+    assert derived_evaluator_version(["graspnet-1billion-v1"], [(0,)]) != two
+    assert derived_evaluator_version(["graspnet-planar-v1"], [(0, 1)]) != two
+
+
+def test_case3_leaderboard_never_ranks_results_over_different_scene_sets(server_config, bench, make_submission):
+    from .conftest import score_queued
+
+    pinned = {"evaluator_version": "pinned-by-host"}  # the host pins the version: the scene check still holds
+    b = bench(server_config(phases=[phase("open", cameras=["realsense"])], server=pinned))
+    old_team, new_team = b.team("two-scenes"), b.team("one-scene")
+    with app_client(b.config) as client:
+        assert upload(client, old_team, make_submission(labels=True, n=300), method="old").status_code == 202
+    assert score_queued(b) == 1
+    # the host narrows the phase to scene 0 and restarts, keeping the evaluator version
+    narrow = bench(server_config(b.config.database, phases=[phase("open", cameras=["realsense"], scenes=[0])],
+                                 server={**pinned, "artefacts": str(b.config.artefacts)}))  # fmt: skip
+    with app_client(narrow.config) as client:
+        board = client.get("/api/v1/phases/open/leaderboard").json()
+        assert board["rows"] == [] and board["not_comparable"] == 1
+        shuffled = make_submission(scenes=(0,), labels=True, n=300, seed=5)  # a worse score on one scene
+        assert upload(client, new_team, shuffled, method="new").status_code == 202
+    assert score_queued(narrow) == 1
+    with app_client(narrow.config) as client:
+        board = client.get("/api/v1/phases/open/leaderboard").json()
+        assert [(r["team"], r["rank"]) for r in board["rows"]] == [("one-scene", 1)]
+        assert board["not_comparable"] == 1
+        page = client.get("/phases/open")
+        assert "1 result" in page.text and "not ranked" in page.text
+        mine = client.get("/api/v1/submissions", headers=auth(old_team)).json()["submissions"][0]
+        assert mine["scores_comparable"] is False
+
+
+# ----------------------------------------------------------------------------- case 5: stale .part files
+def test_case5_stale_part_files_are_removed_at_start_up(server_config, make_submission):
+    import os
+    import signal
+    import socket
+    import time
+
+    from .conftest import start_live_server
+
+    config = server_config(phases=[phase("open")])
+    tmp = config.parent / "artefacts" / "tmp"
+    server = start_live_server(config)
+    try:
+        host, port = server.url.removeprefix("http://").split(":")
+        data = make_submission().read_bytes()
+        total = 4 * 2**20  # announced; only the start is sent, then the server is killed mid-upload
+        with socket.create_connection((host, int(port))) as sock:
+            token = _token_for(config)
+            sock.sendall((f"POST /api/v1/phases/open/submissions HTTP/1.1\r\nHost: {host}\r\n"
+                          f"Authorization: Bearer {token}\r\nContent-Type: application/zip\r\n"
+                          f"Content-Length: {total}\r\n\r\n").encode() + data[: 2**16])  # fmt: skip
+            deadline = time.monotonic() + 60
+            while not list(tmp.glob("*.part")) and time.monotonic() < deadline:
+                sock.sendall(b"\0" * 2**16)
+                time.sleep(0.05)
+            assert list(tmp.glob("*.part")), "the upload never reached artefacts/tmp/"
+            os.killpg(server.process.pid, signal.SIGKILL)
+            server.process.wait(30)
+    finally:
+        server.stop()
+    left = list(tmp.glob("*.part"))
+    assert len(left) == 1  # what a killed server leaves
+    again = start_live_server(config)
+    try:
+        assert list(tmp.glob("*.part")) == []
+    finally:
+        again.stop()
+
+
+def _token_for(config_path) -> str:
+    from .conftest import new_team
+
+    return new_team(config_path, "uploader")
+
+
+def test_case5_start_up_keeps_the_part_file_of_a_live_upload(tmp_path):
+    from benchmark.server.storage import ArtefactStore
+
+    store = ArtefactStore(tmp_path / "artefacts")
+    live = store.begin(2**20)
+    live.write(b"PK partial")
+    live.finish()  # written and closed, still being validated: its lock holds
+    stale = store.tmp / "upload-dead.part"  # a file no process holds (its uploader was killed)
+    stale.write_bytes(b"left over")
+    assert store.remove_stale_parts() == 1
+    assert live.path.is_file() and not stale.exists()
+    live.commit()
+    assert store.exists(live.sha256) and list(store.tmp.glob("*.part")) == []
