@@ -377,16 +377,35 @@ def _check_open(session: Session, phase: PhaseConfig, now: datetime.datetime) ->
 
 
 # ----------------------------------------------------------------------------- submissions
-def _metadata_problems(method: str | None, paper_url: str | None, code_url: str | None) -> list[dict[str, Any]]:
+#: Longest ``method`` and URL shown on the site (characters, after cleaning).
+METHOD_MAX_CHARS, URL_MAX_CHARS = 200, 500
+#: Bidirectional controls (embeddings, overrides, isolates, marks) and C0/C1 control characters:
+#: removed from participant text, so a name cannot reorder what the leaderboard shows around it.
+_UNSHOWN = re.compile("[\u202a-\u202e\u2066-\u2069\u200e\u200f\u061c\x00-\x1f\x7f-\x9f]")
+
+
+def clean_text(value: Any) -> Any:
+    """A participant's metadata string without bidirectional or control characters, stripped (None if empty);
+    anything that is not a string is returned as is (and refused by the checks)."""
+    if not isinstance(value, str):
+        return value
+    return _UNSHOWN.sub("", value).strip() or None
+
+
+def _metadata_problems(
+    method: Any, paper_url: Any, code_url: Any, *, where: str = "metadata"
+) -> list[dict[str, Any]]:
     out = []
-    if method is not None and (not isinstance(method, str) or len(method) > 200):
-        out.append({"file": "metadata", "row": None, "message": "method must be a string of at most 200 characters"})
+    if method is not None and (not isinstance(method, str) or len(method) > METHOD_MAX_CHARS):
+        size = f" (got {len(method):,})" if isinstance(method, str) else ""
+        out.append({"file": where, "row": None,
+                    "message": f"method must be a string of at most {METHOD_MAX_CHARS} characters{size}"})  # fmt: skip
     for key, value in (("paper_url", paper_url), ("code_url", code_url)):
         if value is None:
             continue
-        if not isinstance(value, str) or len(value) > 500 or not value.startswith(("http://", "https://")):
-            out.append({"file": "metadata", "row": None, "message": f"{key} must be an http(s) URL of at most "
-                        "500 characters"})  # fmt: skip
+        if not isinstance(value, str) or len(value) > URL_MAX_CHARS or not value.startswith(("http://", "https://")):
+            out.append({"file": where, "row": None, "message": f"{key} must be an http(s) URL of at most "
+                        f"{URL_MAX_CHARS} characters"})  # fmt: skip
     return out
 
 
@@ -414,6 +433,32 @@ def _receive(store: ArtefactStore, upload: Any, limit: int) -> PendingUpload:
     if isinstance(upload, (bytes, bytearray)):
         return store.receive([bytes(upload)], limit)
     return store.receive(upload, limit)
+
+
+#: Problems listed one by one per distinct message (the rest counted), and in all (the rest counted).
+PROBLEMS_PER_MESSAGE, PROBLEMS_LISTED = 10, 200
+
+
+def cap_problems(problems: list[dict[str, Any]], *, per_message: int = PROBLEMS_PER_MESSAGE,
+                 total: int = PROBLEMS_LISTED) -> list[dict[str, Any]]:  # fmt: skip
+    """A long problem list made short, as missing views are: the first ``per_message`` problems of
+    each distinct message, then one problem counting the rest of that message (with the files'
+    names cut); at most ``total`` in all, then one counting what is left. The order is kept."""
+    seen: dict[str, int] = {}
+    kept: list[dict[str, Any]] = []
+    for p in problems:
+        n = seen[p["message"]] = seen.get(p["message"], 0) + 1
+        if n <= per_message:
+            kept.append(p)
+    for message, n in seen.items():
+        if n > per_message:
+            kept.append({"file": _UPLOAD_NAME, "row": None, "message": f"{n - per_message:,} more files with the "
+                         f"problem {message!r} (the first {per_message} are listed)"})  # fmt: skip
+    if len(kept) > total:
+        rest = len(kept) - total
+        kept = [*kept[:total], {"file": _UPLOAD_NAME, "row": None,
+                                "message": f"{rest:,} more problems (the first {total} are listed)"}]  # fmt: skip
+    return kept
 
 
 def _clean(text: str, path: Path) -> str:
@@ -499,6 +544,7 @@ def accept_submission(
     now, phase = _now(now), phase_or_404(config, phase_name)
     if is_baseline and not team.privileged:
         raise Forbidden("only the host can add baselines")
+    method, paper_url, code_url = clean_text(method), clean_text(paper_url), clean_text(code_url)
     if problems := _metadata_problems(method, paper_url, code_url):
         raise Invalid("bad submission metadata", problems)
     if not is_baseline:
@@ -508,9 +554,13 @@ def accept_submission(
     pending = _receive(store, upload_path_or_stream, config.upload_limit_bytes)
     try:
         problems, meta = _validate_upload(config, phase, pending.path)
+        if not problems:  # submission.json's own metadata obeys the same limits as the form's
+            meta = {**meta, **{k: clean_text(meta.get(k)) for k in ("method", "paper_url", "code_url")}}
+            problems = _metadata_problems(None if method else meta["method"], None if paper_url else meta["paper_url"],
+                                          None if code_url else meta["code_url"], where="submission.json")  # fmt: skip
         if problems:
-            raise Invalid(f"the submission has {len(problems)} problem{'s' * (len(problems) != 1)}; "
-                          "nothing was queued", problems)  # fmt: skip
+            raise Invalid(f"the submission has {len(problems):,} problem{'s' * (len(problems) != 1)}; "
+                          "nothing was queued", cap_problems(problems))  # fmt: skip
         with write_transaction(session):
             if not is_baseline:
                 if _is_pg(session):  # serialise this team's submissions (SQLite: BEGIN IMMEDIATE did)
@@ -1055,7 +1105,7 @@ def fail_job(
         if problems is not None:
             sub = session.get(Submission, job.submission_id)
             if sub is not None:
-                sub.problems = problems
+                sub.problems = cap_problems(problems)
         session.execute(update(Worker).where(Worker.current_job_id == job_id).values(current_job_id=None))
         session.flush()
         _sync_submission(session, job.submission_id, now)

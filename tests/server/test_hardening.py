@@ -3,6 +3,7 @@ participant, a changing host and a killed job broke."""
 
 from __future__ import annotations
 
+import pytest
 from sqlalchemy import select
 
 from benchmark.server import services
@@ -196,3 +197,70 @@ def test_case5_start_up_keeps_the_part_file_of_a_live_upload(tmp_path):
     assert live.path.is_file() and not stale.exists()
     live.commit()
     assert store.exists(live.sha256) and list(store.tmp.glob("*.part")) == []
+
+
+# ----------------------------------------------------------------------------- case 4: metadata strings
+@pytest.fixture
+def site(server_config, bench):
+    b = bench(server_config(phases=[phase("open")]))
+    with app_client(b.config) as client:
+        yield b, client
+
+
+def test_case4_method_in_submission_json_is_length_limited(site, make_submission):
+    b, client = site
+    token = b.team("alpha")
+    refused = upload(client, token, make_submission(method="x" * 30_000))
+    assert refused.status_code == 422, refused.text
+    assert [(p["file"], p["message"]) for p in refused.json()["problems"]] == [
+        ("submission.json", "method must be a string of at most 200 characters (got 30,000)")
+    ]
+    assert upload(client, token, make_submission(method="y" * 200)).status_code == 202
+    assert upload(client, token, make_submission(), method="z" * 201).status_code == 422
+
+
+def test_case4_bidirectional_controls_are_stripped_from_metadata(site, make_submission):
+    b, client = site
+    token = b.team("alpha")
+    sneaky = "\u202eten\u202c net\u2066\u2069\u200e\u200f\u061c"
+    from_json = upload(client, token, make_submission(method=sneaky, seed=1))
+    assert from_json.status_code == 202 and from_json.json()["method"] == "ten net"
+    from_query = upload(client, token, make_submission(seed=2), method="\u2067evil\u2069 \u202dnet")
+    assert from_query.status_code == 202 and from_query.json()["method"] == "evil net"
+    with b.sessions() as s:
+        methods = {m for (m,) in s.execute(select(Submission.method))}
+    assert methods == {"ten net", "evil net"}
+
+
+# ----------------------------------------------------------------------------- case 7: long problem lists
+def test_case7_a_zip_with_thousands_of_extra_files_gets_a_short_counted_answer(site, make_submission):
+    import io
+    import zipfile
+
+    b, client = site
+    token = b.team("alpha")
+    buf = io.BytesIO()
+    with zipfile.ZipFile(make_submission()) as src, zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as out:
+        for name in src.namelist():
+            out.writestr(name, src.read(name))
+        for i in range(4500):
+            out.writestr(f"extra/file{i:04d}.txt", b"")
+    refused = client.post("/api/v1/phases/open/submissions", content=buf.getvalue(),
+                          headers={**auth(token), "Content-Type": "application/zip"})  # fmt: skip
+    assert refused.status_code == 422
+    body = refused.json()
+    assert body["detail"].startswith("the submission has 4,500 problems")
+    problems = body["problems"]
+    assert len(problems) == 11 and len(refused.content) < 5_000
+    assert [p["file"] for p in problems[:10]] == [f"extra/file{i:04d}.txt" for i in range(10)]
+    assert problems[10]["message"].startswith("4,490 more files with the problem 'unexpected file")
+
+
+def test_case7_cap_problems_keeps_order_and_counts_everything():
+    many = [{"file": f"f{i}", "row": None, "message": f"m{i % 3}"} for i in range(60)]
+    capped = services.cap_problems(many, per_message=2, total=5)
+    assert [p["file"] for p in capped[:5]] == ["f0", "f1", "f2", "f3", "f4"]
+    assert capped[-1]["message"] == "4 more problems (the first 5 are listed)"  # 6 kept + 3 counters = 9: 5 + 1
+    assert len(capped) == 6
+    few = many[:3]
+    assert services.cap_problems(few) == few
