@@ -523,8 +523,12 @@ def create_app(config: ServerConfig) -> FastAPI:
         )
 
     @app.get(f"{API_PREFIX}/status")
-    def api_status() -> dict[str, Any]:
-        return dict(_jsonable(run(services.status, config)))
+    def api_status(request: Request) -> dict[str, Any]:
+        """Counts and heartbeat ages for everyone; worker ids, host names and PIDs for the host only."""
+        with sessions() as session:
+            viewer = viewer_of(session, _bearer(request))
+            host = viewer is not None and viewer.privileged
+            return dict(_jsonable(services.status(session, config, host=host)))
 
     # ------------------------------------------------------------------ pages
     def page_viewer(session: Any, request: Request) -> Any:
@@ -682,12 +686,14 @@ def create_app(config: ServerConfig) -> FastAPI:
     def status_page(request: Request) -> Response:
         with sessions() as session:
             viewer = page_viewer(session, request)
-            status = _jsonable(services.status(session, config))
+            host = viewer is not None and viewer.privileged
+            status = _jsonable(services.status(session, config, host=host))
         return render(
             request,
             "status.html",
             viewer=viewer,
             status=status,
+            host=host,
             phase_names=[p.name for p in config.phases],
             job_timeout_s=config.queue.job_timeout_s,
         )

@@ -876,8 +876,15 @@ def _is_number(text: str) -> bool:
 
 
 # ----------------------------------------------------------------------------- status page
-def status(session: Session, config: ServerConfig, now: datetime.datetime | None = None) -> dict[str, Any]:
+def status(
+    session: Session, config: ServerConfig, now: datetime.datetime | None = None, *, host: bool = True
+) -> dict[str, Any]:
     """Queue and worker health (no team names, no scores).
+
+    ``host=False`` (what the public ``/status`` and ``/api/v1/status`` get) keeps counts and
+    heartbeat ages only: ``running`` loses the job and worker ids, ``workers`` become
+    ``{state, alive, busy, heartbeat_age_s, jobs_done}`` without id, host name, PID, evaluator
+    version or job, and ``worker_counts`` (``total``, ``alive``, ``busy``) is added for both.
 
     Returns
     -------
@@ -913,7 +920,7 @@ def status(session: Session, config: ServerConfig, now: datetime.datetime | None
     def age(t: datetime.datetime | None) -> float | None:
         return None if t is None else round((now - t).total_seconds(), 1)
 
-    return {
+    full = {
         "now": _iso(now),
         "evaluator_version": config.evaluator_version,
         "queue": {"length": sum(by_phase.values()), "by_phase": by_phase, "by_version": by_version,
@@ -926,6 +933,21 @@ def status(session: Session, config: ServerConfig, now: datetime.datetime | None
                      "heartbeat_age_s": age(w.heartbeat_at), "stopped_at": _iso(w.stopped_at),
                      "alive": w.stopped_at is None and (now - w.heartbeat_at).total_seconds() < timeout,
                      "current_job": w.current_job_id, "jobs_done": w.jobs_done} for w in workers],
+    }  # fmt: skip
+    for w in full["workers"]:
+        w["state"] = ("stopped" if w["stopped_at"] else "not responding" if not w["alive"] else
+                      "scoring" if w["current_job"] else "idle")  # fmt: skip
+    full["worker_counts"] = {"total": len(workers), "alive": sum(w["alive"] for w in full["workers"]),
+                             "busy": sum(bool(w["alive"] and w["current_job"]) for w in full["workers"])}  # fmt: skip
+    if host:
+        return full
+    public_running = ("phase", "camera", "attempts", "started_at", "heartbeat_age_s")
+    public_worker = ("state", "alive", "heartbeat_age_s", "jobs_done")
+    return {
+        **full,
+        "running": [{k: r[k] for k in public_running} for r in full["running"]],
+        "workers": [{**{k: w[k] for k in public_worker}, "busy": bool(w["alive"] and w["current_job"])}
+                    for w in full["workers"]],
     }  # fmt: skip
 
 

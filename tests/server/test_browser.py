@@ -82,7 +82,8 @@ def test_public_leaderboard_and_status(server, browser):
 
         page.goto(server.url + "/status")
         workers = page.locator("#workers").inner_text()
-        assert "inline-" in workers and "idle" in workers
+        assert "idle" in workers and "inline-" not in workers  # worker ids are for the host only
+        assert "1 of 1 worker alive" in page.locator("#worker-counts").inner_text()
         assert "0 submissions queued" in page.locator("#queue-length").inner_text()
         assert page.errors == []
     finally:

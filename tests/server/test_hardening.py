@@ -264,3 +264,30 @@ def test_case7_cap_problems_keeps_order_and_counts_everything():
     assert len(capped) == 6
     few = many[:3]
     assert services.cap_problems(few) == few
+
+
+# ----------------------------------------------------------------------------- case 6: public status
+def test_case6_public_status_shows_counts_and_ages_but_no_host_details(site, make_submission):
+    b, client = site
+    token, host = b.team("alpha"), b.team("host", is_host=True)
+    assert upload(client, token, make_submission()).status_code == 202
+    services.register_worker(b.sessions, "gpu-box-7-w1", hostname="gpu-box-7", pid=31337, evaluator_version="v")
+    services.register_worker(b.sessions, "gpu-box-8-w2", hostname="gpu-box-8", pid=31338, evaluator_version="v")
+    assert services.claim_job(b.sessions, "gpu-box-7-w1", b.config) is not None
+    for who in (None, token):  # anonymous, and a participant
+        public = client.get("/api/v1/status", headers=auth(who) if who else {})
+        text = public.text
+        for secret in ("gpu-box", "31337", "31338", "w1", "w2", '"worker"', '"hostname"', '"pid"', '"id"'):
+            assert secret not in text, secret
+        st = public.json()
+        assert st["worker_counts"] == {"total": 2, "alive": 2, "busy": 1}
+        assert sorted(w["state"] for w in st["workers"]) == ["idle", "scoring"]
+        assert all(isinstance(w["heartbeat_age_s"], float) for w in st["workers"])
+        assert [set(r) for r in st["running"]] == [{"phase", "camera", "attempts", "started_at", "heartbeat_age_s"}]
+        page = client.get("/status").text
+        assert "gpu-box" not in page and "31337" not in page
+    full = client.get("/api/v1/status", headers=auth(host)).json()
+    assert {w["hostname"] for w in full["workers"]} == {"gpu-box-7", "gpu-box-8"}
+    assert full["running"][0]["worker"] == "gpu-box-7-w1"
+    page_login(client, host)
+    assert "gpu-box-7" in client.get("/status").text

@@ -179,5 +179,9 @@ def test_status_page_lists_queue_and_workers(site, make_submission):
     queue = text_of(page, "queue")
     assert "open 1 0" in queue and "blind 0 0" in queue
     workers = text_of(page, "workers")
-    assert "gpu-box-1 gpu-box v-test" in workers and "idle" in workers
+    assert "idle" in workers and "1 of 1 worker alive, 0 scoring" in text_of(page, "worker-counts")
+    assert "gpu-box" not in page and "4242" not in page  # host details are the host's (issue 15, case 6)
     assert "alpha" not in page  # no team names on the public status page
+    host = b.team("the-host", is_host=True)
+    page_login(client, host)
+    assert "gpu-box-1 gpu-box 4242 v-test" in text_of(client.get("/status").text, "workers")
