@@ -698,6 +698,18 @@ def create_app(config: ServerConfig) -> FastAPI:
             job_timeout_s=config.queue.job_timeout_s,
         )
 
+    @app.get("/host/failures", response_class=HTMLResponse)
+    def failures_page(request: Request) -> Response:
+        """Jobs that failed for good, with their host logs: the host's (and admin's) only."""
+        with sessions() as session:
+            viewer = page_viewer(session, request)
+            if viewer is None:
+                return login_redirect(request)
+            if not viewer.privileged:
+                raise Forbidden("this page is the host's")
+            failed = services.failed_jobs(session, limit=100)
+        return render(request, "failures.html", viewer=viewer, failed=failed)
+
     @app.get("/login", response_class=HTMLResponse)
     def login_page(request: Request, next: str | None = None) -> Response:
         viewer = run(page_viewer, request)

@@ -357,6 +357,7 @@ def status(config_path: Path) -> None:
     config = _load(config_path)
     with _session(config) as session:
         st = services.status(session, config)
+        failed = services.failed_jobs(session, limit=20)
     q = st["queue"]
     oldest = "" if q["oldest_queued_age_s"] is None else f", oldest waiting {q['oldest_queued_age_s']:.0f} s"
     click.echo(f"evaluator version {st['evaluator_version']}")
@@ -373,3 +374,9 @@ def status(config_path: Path) -> None:
         state = "alive" if w["alive"] else "stopped" if w["stopped_at"] else "silent"
         click.echo(f"  {w['id']:<40} {state:<7} heartbeat {w['heartbeat_age_s']:.0f} s ago, {w['jobs_done']} done"
                    + (f", on job {w['current_job']}" if w["current_job"] else ""))  # fmt: skip
+    click.echo(f"failed jobs (the {len(failed)} most recent; host logs on /host/failures):" if failed
+               else "failed jobs: none")  # fmt: skip
+    for f in failed:
+        click.echo(f"  job {f['job']} submission {f['submission']} ({f['team']}, {f['phase']}, {f['camera']}) "
+                   f"failed {f['finished_at']} after {f['attempts']} of {f['max_attempts']}: "
+                   f"{f['public_error']}")  # fmt: skip

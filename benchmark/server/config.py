@@ -44,7 +44,7 @@ from benchmark.submission import LIMITS
 from graspnet_planar.errors import ConfigError
 from graspnet_planar.sources.graspnet import CAMERAS, SPLITS
 
-__all__ = ["CONFIG_SCHEMA", "PhaseConfig", "QueueConfig", "ServerConfig", "derived_evaluator_version"]
+__all__ = ["CONFIG_SCHEMA", "NotifyConfig", "PhaseConfig", "QueueConfig", "ServerConfig", "derived_evaluator_version"]
 
 #: The ``schema`` this code reads.
 CONFIG_SCHEMA = 1
@@ -156,6 +156,31 @@ class QueueConfig:
 
 
 @dataclass(frozen=True)
+class NotifyConfig:
+    """How the host is told that a job failed for good (``[notify]``; off by default).
+
+    Attributes
+    ----------
+    command : tuple of str
+        A program and its arguments, run with the failure as JSON on stdin and as
+        ``GRASPNET_PLANAR_*`` environment variables (empty: none).
+    webhook_url : str
+        An http(s) URL that gets the failure as a JSON ``POST`` (empty: none).
+    timeout_s : float
+        Longest wait for the command or the webhook; a failed notification is logged, never raised.
+    """
+
+    command: tuple[str, ...] = ()
+    webhook_url: str = ""
+    timeout_s: float = 10.0
+
+    @property
+    def enabled(self) -> bool:
+        """A command or a webhook is configured."""
+        return bool(self.command or self.webhook_url)
+
+
+@dataclass(frozen=True)
 class ServerConfig:
     """The whole benchmark definition (see the module docstring; load with :meth:`load`).
 
@@ -176,6 +201,8 @@ class ServerConfig:
         Derived (:func:`derived_evaluator_version`) when the TOML leaves it empty.
     queue : QueueConfig
     phases : tuple of PhaseConfig
+    notify : NotifyConfig
+        Failure notifications (``[notify]``: ``command``, ``webhook_url``, ``timeout_s``).
     path : Path or None
         The TOML file it was read from.
     """
@@ -189,6 +216,7 @@ class ServerConfig:
     evaluator_version: str = ""
     queue: QueueConfig = field(default_factory=QueueConfig)
     phases: tuple[PhaseConfig, ...] = ()
+    notify: NotifyConfig = field(default_factory=NotifyConfig)
     path: Path | None = None
 
     @property
@@ -247,7 +275,8 @@ class ServerConfig:
 
 
 # ----------------------------------------------------------------------------- parsing
-_TOP = ("schema", "benchmark", "server", "queue", "phase")
+_TOP = ("schema", "benchmark", "server", "queue", "phase", "notify")
+_NOTIFY = ("command", "webhook_url", "timeout_s")
 _BENCHMARK = ("name", "title", "ground_truth")
 _SERVER = ("database", "artefacts", "upload_limit_mb", "evaluator_version")
 _QUEUE = tuple(f.name for f in dataclasses.fields(QueueConfig))
@@ -395,6 +424,18 @@ class _Parser:
         self.keys(bench, _BENCHMARK, "benchmark")
         self.keys(server, _SERVER, "server")
         self.keys(queue, _QUEUE, "queue")
+        notify = self.table(data, "notify")
+        self.keys(notify, _NOTIFY, "notify")
+        command = notify.get("command", [])
+        if isinstance(command, str):
+            command = [command]
+        if not isinstance(command, list) or not all(isinstance(c, str) and c for c in command):
+            raise self.fail("notify.command", f"expected a list of strings (program and arguments), got {command!r}")
+        webhook = self.string(notify, "webhook_url", "notify", "")
+        if webhook and not webhook.startswith(("http://", "https://")):
+            raise self.fail("notify.webhook_url", f"expected an http(s) URL, got {webhook!r}")
+        notify_config = NotifyConfig(command=tuple(command), webhook_url=webhook,
+                                     timeout_s=self.number(notify, "timeout_s", "notify", 10.0))  # fmt: skip
         name = self.string(bench, "name", "benchmark")
         if not _SLUG.match(name):
             raise self.fail("benchmark.name", f"{name!r} is not a slug (lower-case letters, digits, - and _)")
@@ -428,5 +469,6 @@ class _Parser:
                                                                     [p.scenes for p in phases]),
             queue=queue_config,
             phases=phases,
+            notify=notify_config,
             path=None if self.source == "config" else Path(self.source),
         )

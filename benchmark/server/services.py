@@ -89,12 +89,12 @@ from graspnet_planar.sources.graspnet import SPLITS
 __all__ = [
     "ClaimedJob", "Conflict", "Forbidden", "Invalid", "NotFound", "PhaseClosed", "QuotaExceeded", "ServiceError",
     "TooLarge", "Unauthorized", "accept_submission", "authenticate", "cancel_submission", "claim_job", "comparable",
-    "complete_job", "configured_phase", "create_team", "fail_job", "fail_retired_jobs", "freeze_phase",
+    "complete_job", "configured_phase", "create_team", "fail_job", "fail_retired_jobs", "failed_jobs", "freeze_phase",
     "get_submission", "get_team", "heartbeat", "issue_token", "leaderboard", "leaderboard_columns", "leaderboard_csv",
-    "list_phases", "list_submissions", "list_teams", "me_view", "metrics_from_report", "phase_or_404", "phase_view",
-    "quota_status", "register_worker", "release_job", "requeue_stale", "rerun", "retired_error", "reveal_phase",
-    "revoke_tokens", "scores_visible", "status", "submission_report", "submission_view", "submissions_for_host",
-    "worker_heartbeat", "worker_stopped",
+    "list_phases", "list_submissions", "list_teams", "me_view", "metrics_from_report", "notify_failure",
+    "phase_or_404", "phase_view", "quota_status", "register_worker", "release_job", "requeue_stale", "rerun",
+    "retired_error", "reveal_phase", "revoke_tokens", "scores_visible", "status", "submission_report",
+    "submission_view", "submissions_for_host", "worker_heartbeat", "worker_stopped",
 ]  # fmt: skip
 
 log = logging.getLogger(__name__)
@@ -1104,8 +1104,12 @@ def fail_job(
     retryable: bool,
     problems: list[dict[str, Any]] | None = None,
     now: datetime.datetime | None = None,
+    config: ServerConfig | None = None,
 ) -> bool:
     """Record a failed attempt: requeued when ``retryable`` and attempts remain, else failed for good.
+
+    A retryable failure that used the last attempt (the scorer's fault, not the submission's) is
+    reported to the host through ``config.notify`` (:func:`notify_failure`) once committed.
 
     ``public_error`` (and ``problems``) are shown to the participant; ``host_log`` (tracebacks) is
     appended to the job's host-only log. Fenced like :func:`complete_job`; returns False when the
@@ -1124,6 +1128,7 @@ def fail_job(
             job.status, job.lease, job.worker_id = "queued", None, None
         else:
             job.status, job.finished_at = "failed", now
+        event = _failure_event(session, job, now) if retryable and not again else None
         if problems is not None:
             sub = session.get(Submission, job.submission_id)
             if sub is not None:
@@ -1132,6 +1137,8 @@ def fail_job(
         session.flush()
         _sync_submission(session, job.submission_id, now)
     log.info("job %d attempt failed (%s)", job_id, "requeued" if again else "failed for good")
+    if event is not None and config is not None:
+        notify_failure(config, event)
     return True
 
 
@@ -1161,7 +1168,7 @@ def requeue_stale(
     when they used ``max_attempts``. Returns how many were handled."""
     now = _now(now)
     cutoff = now - datetime.timedelta(seconds=config.queue.job_timeout_s)
-    n = 0
+    n, events = 0, []
     with session_factory() as session, write_transaction(session):
         q = select(Job).where(Job.status == "running", Job.heartbeat_at < cutoff).order_by(Job.id)
         for job in session.scalars(_locked(session, q, skip_locked=True)).all():
@@ -1171,6 +1178,7 @@ def requeue_stale(
                 job.status, job.finished_at = "failed", now
                 job.public_error = (f"the scorer stopped responding on attempt {job.attempts} of {job.max_attempts}; "
                                     "the host has been told")  # fmt: skip
+                events.append(_failure_event(session, job, now))
             else:
                 job.status, job.lease, job.worker_id = "queued", None, None
                 job.public_error = (f"the worker scoring this stopped responding (attempt {job.attempts} of "
@@ -1181,6 +1189,8 @@ def requeue_stale(
             n += 1
     if n:
         log.warning("requeued or failed %d stale jobs", n)
+    for event in events:
+        notify_failure(config, event)
     return n
 
 
@@ -1216,6 +1226,75 @@ def fail_retired_jobs(
     if n:
         log.warning("%d queued or running jobs of retired phases failed", n)
     return n
+
+
+def _failure_event(session: Session, job: Job, now: datetime.datetime) -> dict[str, Any]:
+    sub = session.get(Submission, job.submission_id)
+    team = session.get(Team, sub.team_id) if sub is not None else None
+    return {
+        "event": "job_failed", "at": _iso(now), "job": job.id, "submission": sub.public_id if sub else None,
+        "team": team.name if team else None, "phase": sub.phase if sub else None,
+        "camera": sub.camera if sub else None, "evaluator_version": job.evaluator_version,
+        "attempts": job.attempts, "max_attempts": job.max_attempts, "public_error": job.public_error,
+        "host_log_tail": (job.host_log or "")[-4000:],
+    }  # fmt: skip
+
+
+def notify_failure(config: ServerConfig, event: dict[str, Any]) -> None:
+    """Tell the host that a job failed for good, as ``config.notify`` says (nothing when it is off).
+
+    The ``command`` runs with the event as JSON on stdin and as ``GRASPNET_PLANAR_EVENT`` (the JSON),
+    ``GRASPNET_PLANAR_JOB``, ``GRASPNET_PLANAR_SUBMISSION``, ``GRASPNET_PLANAR_PHASE`` and
+    ``GRASPNET_PLANAR_ERROR`` in its environment; the ``webhook_url`` gets the event as a JSON POST
+    (``{"benchmark": ..., **event}``). Each waits at most ``notify.timeout_s``; a failing
+    notification is logged and never raised (the job's outcome is already recorded).
+    """
+    notify = config.notify
+    if not notify.enabled:
+        return
+    payload = {"benchmark": config.name, **event}
+    body = json.dumps(payload)
+    if notify.command:
+        import subprocess
+
+        env = {**os.environ, "GRASPNET_PLANAR_EVENT": body, "GRASPNET_PLANAR_JOB": str(event.get("job")),
+               "GRASPNET_PLANAR_SUBMISSION": str(event.get("submission")),
+               "GRASPNET_PLANAR_PHASE": str(event.get("phase")),
+               "GRASPNET_PLANAR_ERROR": str(event.get("public_error"))}  # fmt: skip
+        try:
+            done = subprocess.run(list(notify.command), input=body.encode(), env=env, timeout=notify.timeout_s,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, check=False)  # fmt: skip
+            if done.returncode:
+                log.error("notify command %s exited %d: %s", notify.command[0], done.returncode,
+                          done.stderr.decode(errors="replace")[-500:])  # fmt: skip
+        except (OSError, subprocess.SubprocessError) as exc:
+            log.error("notify command %s failed: %s", notify.command[0], exc)
+    if notify.webhook_url:
+        import httpx
+
+        try:
+            headers = {"Content-Type": "application/json", "User-Agent": "graspnet-planar"}
+            response = httpx.post(notify.webhook_url, content=body, timeout=notify.timeout_s, headers=headers)
+            if response.status_code >= 300:
+                log.error("notify webhook answered %d", response.status_code)
+        except httpx.HTTPError as exc:
+            log.error("notify webhook %s failed: %s", notify.webhook_url, exc)
+
+
+def failed_jobs(session: Session, *, limit: int = 50) -> list[dict[str, Any]]:
+    """The most recent jobs that failed for good, newest first (host only: team names, host logs)."""
+    q = (
+        select(Job, Submission, Team.name)
+        .join(Submission, Submission.id == Job.submission_id)
+        .join(Team, Team.id == Submission.team_id)
+        .where(Job.status == "failed")
+        .order_by(Job.finished_at.desc(), Job.id.desc())
+        .limit(limit)
+    )
+    return [{"job": j.id, "submission": s.public_id, "team": name, "phase": s.phase, "camera": s.camera,
+             "attempts": j.attempts, "max_attempts": j.max_attempts, "finished_at": _iso(j.finished_at),
+             "public_error": j.public_error, "host_log_tail": (j.host_log or "")[-2000:]}
+            for j, s, name in session.execute(q).all()]  # fmt: skip
 
 
 def register_worker(

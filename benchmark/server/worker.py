@@ -184,7 +184,7 @@ class _Worker:
         if output.strip():
             host_log += f"\n--- scoring process output (tail)\n{output}"
         ok = services.fail_job(self.sessions, job.job_id, job.lease, public_error=generic, host_log=host_log,
-                               retryable=True)  # fmt: skip
+                               retryable=True, config=self.config)  # fmt: skip
         return "retry" if ok else "lost"
 
 

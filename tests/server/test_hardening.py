@@ -291,3 +291,109 @@ def test_case6_public_status_shows_counts_and_ages_but_no_host_details(site, mak
     assert full["running"][0]["worker"] == "gpu-box-7-w1"
     page_login(client, host)
     assert "gpu-box-7" in client.get("/status").text
+
+
+# ----------------------------------------------------------------------------- case 8: the host is told
+class _Receiver:
+    """A real HTTP server on 127.0.0.1 that records the JSON bodies POSTed to it."""
+
+    def __init__(self) -> None:
+        import http.server
+        import json
+        import threading
+
+        received = self.received = []
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            def do_POST(self) -> None:
+                body = self.rfile.read(int(self.headers["Content-Length"]))
+                received.append((self.path, self.headers["Content-Type"], json.loads(body)))
+                self.send_response(204)
+                self.end_headers()
+
+            def log_message(self, *args) -> None:
+                pass
+
+        self.server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/hooks/failed"
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self.thread.start()
+
+    def close(self) -> None:
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def test_case8_notify_config_is_off_by_default_and_checked(tmp_path):
+    from benchmark.server.config import ServerConfig
+    from graspnet_planar.errors import ConfigError
+
+    base = {"schema": 1, "benchmark": {"name": "b", "ground_truth": "gt"},
+            "phase": [{"name": "p", "start": "2020-01-01T00:00:00Z", "end": "2099-01-01T00:00:00Z", "scenes": [0],
+                       "protocol": "graspnet-1billion-v1"}]}  # fmt: skip
+    assert not ServerConfig.from_dict(base, base_dir=tmp_path).notify.enabled
+    on = ServerConfig.from_dict({**base, "notify": {"command": ["mail-host"], "webhook_url": "https://h/x"}},
+                                base_dir=tmp_path).notify  # fmt: skip
+    assert on.enabled and on.command == ("mail-host",) and on.webhook_url == "https://h/x"
+    with pytest.raises(ConfigError, match="notify.webhook_url"):
+        ServerConfig.from_dict({**base, "notify": {"webhook_url": "file:///etc/passwd"}}, base_dir=tmp_path)
+    with pytest.raises(ConfigError, match="did you mean 'webhook_url'"):
+        ServerConfig.from_dict({**base, "notify": {"webhook": "https://h"}}, base_dir=tmp_path)
+
+
+def test_case8_failed_job_reaches_status_host_page_command_and_webhook(server_config, bench, make_submission,
+                                                                        tmp_path):  # fmt: skip
+    import json
+    import sys
+
+    from click.testing import CliRunner
+
+    from benchmark.server.cli import server as server_cli
+    from benchmark.server.config import NotifyConfig
+
+    b = bench(server_config(phases=[phase("open")], queue={"max_attempts": 1}))
+    token, host = b.team("alpha"), b.team("host", is_host=True)
+    with app_client(b.config) as client:
+        sid = upload(client, token, make_submission()).json()["id"]
+    receiver = _Receiver()
+    out = tmp_path / "notified.json"
+    hook = f"import sys, pathlib; pathlib.Path({str(out)!r}).write_bytes(sys.stdin.buffer.read())"
+    try:
+        config = b.config.with_changes(notify=NotifyConfig(command=(sys.executable, "-c", hook),
+                                                           webhook_url=receiver.url, timeout_s=20))  # fmt: skip
+        claimed = services.claim_job(b.sessions, "w", config)
+        assert services.fail_job(b.sessions, claimed.job_id, claimed.lease, public_error="the scorer failed (1 of 1)",
+                                 host_log="Traceback: boom", retryable=True, config=config)  # fmt: skip
+        assert len(receiver.received) == 1
+    finally:
+        receiver.close()
+    path, content_type, event = receiver.received[0]
+    assert path == "/hooks/failed" and content_type == "application/json"
+    assert event["event"] == "job_failed" and event["submission"] == sid and event["team"] == "alpha"
+    assert event["benchmark"] == "test-bench" and "boom" in event["host_log_tail"]
+    assert json.loads(out.read_text())["submission"] == sid  # the command got the same event on stdin
+    # server status lists it; the host page shows it (with the log); participants get 403
+    shown = CliRunner().invoke(server_cli, ["status", "--config", str(b.config_path)])
+    assert shown.exit_code == 0, shown.output
+    assert f"submission {sid} (alpha, open, realsense)" in shown.output and "the scorer failed" in shown.output
+    with app_client(b.config) as client:
+        page_login(client, token)
+        assert client.get("/host/failures").status_code == 403
+        page_login(client, host)
+        page = client.get("/host/failures")
+        assert page.status_code == 200 and sid[:12] in page.text and "Traceback: boom" in page.text
+
+
+def test_case8_notifications_stay_off_when_not_configured(server_config, bench, make_submission):
+    b = bench(server_config(phases=[phase("open")], queue={"max_attempts": 1}))
+    token = b.team("alpha")
+    with app_client(b.config) as client:
+        upload(client, token, make_submission())
+    receiver = _Receiver()
+    try:
+        claimed = services.claim_job(b.sessions, "w", b.config)
+        assert services.fail_job(b.sessions, claimed.job_id, claimed.lease, public_error="x", host_log="y",
+                                 retryable=True, config=b.config)  # fmt: skip
+    finally:
+        receiver.close()
+    assert receiver.received == [] and not b.config.notify.enabled
