@@ -654,7 +654,7 @@ def submission_view(session: Session, config: ServerConfig, sub: Submission, *, 
     team = session.get(Team, sub.team_id)
     view = {
         "id": sub.public_id, "team": team.name if team else None, "status": sub.status, "phase": sub.phase,
-        "camera": sub.camera, "format": sub.format, "method": sub.method, "paper_url": sub.paper_url,
+        "camera": sub.camera, "format": sub.format, "method": clean_text(sub.method), "paper_url": sub.paper_url,
         "code_url": sub.code_url, "extra_data": sub.extra_data, "baseline": sub.is_baseline, "sha256": sub.sha256,
         "size_bytes": sub.size_bytes, "created_at": _iso(sub.created_at), "started_at": _iso(sub.started_at),
         "finished_at": _iso(sub.finished_at),
@@ -839,7 +839,7 @@ def leaderboard(
         if not sub.is_baseline:
             rank += 1
         board["rows"].append({
-            "rank": None if sub.is_baseline else rank, "team": names[sub.team_id], "method": sub.method,
+            "rank": None if sub.is_baseline else rank, "team": names[sub.team_id], "method": clean_text(sub.method),
             "paper_url": sub.paper_url, "code_url": sub.code_url, "extra_data": sub.extra_data,
             "baseline": sub.is_baseline, "submitted_at": _iso(sub.created_at), "submission_id": sub.public_id,
             "scores": {c["key"]: metrics.get(c["key"]) for c in board["columns"]},
@@ -1006,11 +1006,11 @@ def claim_job(
     now = _now(now)
     store = ArtefactStore(config.artefacts)
     with session_factory() as session, write_transaction(session):
+        configured = select(Submission.id).where(Submission.phase.in_([p.name for p in config.phases]))
         q = (
             select(Job)
-            .join(Submission, Submission.id == Job.submission_id)
             .where(Job.status == "queued", Job.evaluator_version == config.evaluator_version,
-                   Submission.phase.in_([p.name for p in config.phases]))  # never a retired phase's job
+                   Job.submission_id.in_(configured))  # never a retired phase's job; only the job row is locked
             .order_by(Job.priority.desc(), Job.id)
             .limit(1)
         )  # fmt: skip
@@ -1204,15 +1204,13 @@ def fail_retired_jobs(
     many jobs were failed.
     """
     now = _now(now)
-    names = [p.name for p in config.phases]
+    retired = select(Submission.id).where(Submission.phase.not_in([p.name for p in config.phases]))
+    q = select(Job).where(Job.status.in_(("queued", "running")), Job.submission_id.in_(retired)).order_by(Job.id)
+    with session_factory() as session:  # a read first: no write lock taken on every worker poll
+        if session.scalar(select(func.count()).select_from(q.subquery())) == 0:
+            return 0
     n = 0
     with session_factory() as session, write_transaction(session):
-        q = (
-            select(Job)
-            .join(Submission, Submission.id == Job.submission_id)
-            .where(Job.status.in_(("queued", "running")), Submission.phase.not_in(names))
-            .order_by(Job.id)
-        )
         for job in session.scalars(_locked(session, q, skip_locked=True)).all():
             sub = session.get(Submission, job.submission_id)
             phase = sub.phase if sub is not None else "?"
