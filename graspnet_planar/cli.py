@@ -142,6 +142,7 @@ def synth(out: str, scenes: str, views: int, objects_per_scene: int, num_objects
 
     from tqdm import tqdm
 
+    from graspnet_planar.executors import make_executor
     from graspnet_planar.ranges import parse_id_ranges
     from graspnet_planar.synth.generate import SynthConfig, generate_dataset, load_objects
 
@@ -160,13 +161,14 @@ def synth(out: str, scenes: str, views: int, objects_per_scene: int, num_objects
     n_objects = len(objects)
     t0 = time.perf_counter()
     with (
+        make_executor("local", jobs=jobs) as pool,  # its workers end with this command, however it ends
         tqdm(total=n_objects, desc="objects", unit="obj") as bar_o,
         tqdm(total=len(config.scenes), desc="scenes", unit="scene") as bar_s,
     ):
         summary = generate_dataset(
             out,
             config,
-            jobs=jobs,
+            executor=pool,
             on_object=lambda _: bar_o.update(),
             on_scene=lambda _: bar_s.update(),
             objects=objects,

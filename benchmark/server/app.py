@@ -236,6 +236,8 @@ def create_app(config: ServerConfig) -> FastAPI:
         raise
     sessions = db.session_factory(engine)
     store = ArtefactStore(config.artefacts)
+    services.fail_retired_jobs(sessions, config)  # jobs of phases the host removed end as failed, with a reason
+    store.remove_stale_parts()  # uploads a killed server left in artefacts/tmp/
     limit = config.upload_limit_bytes
 
     @contextlib.asynccontextmanager
@@ -424,7 +426,7 @@ def create_app(config: ServerConfig) -> FastAPI:
         services.phase_or_404(config, phase)
         length = request.headers.get("content-length")
         if length is not None:
-            if not length.isdigit():
+            if not (length.isascii() and length.isdigit()):
                 raise ServiceError("bad Content-Length")
             if int(length) > limit:
                 raise TooLarge(
@@ -463,9 +465,9 @@ def create_app(config: ServerConfig) -> FastAPI:
     def api_submissions(request: Request, phase: str | None = None) -> dict[str, Any]:
         with sessions() as session:
             team = services.authenticate(session, _bearer(request))
-            if phase is not None:
-                services.phase_or_404(config, phase)
             subs = services.list_submissions(session, team, phase)
+            if phase is not None and not subs:  # a retired phase's name still lists the team's submissions
+                services.phase_or_404(config, phase)
             return {"submissions": [_jsonable(services.submission_view(session, config, s, viewer=team)) for s in subs]}
 
     @app.get(f"{API_PREFIX}/submissions/{{public_id}}")
@@ -520,8 +522,12 @@ def create_app(config: ServerConfig) -> FastAPI:
         )
 
     @app.get(f"{API_PREFIX}/status")
-    def api_status() -> dict[str, Any]:
-        return dict(_jsonable(run(services.status, config)))
+    def api_status(request: Request) -> dict[str, Any]:
+        """Counts and heartbeat ages for everyone; worker ids, host names and PIDs for the host only."""
+        with sessions() as session:
+            viewer = viewer_of(session, _bearer(request))
+            host = viewer is not None and viewer.privileged
+            return dict(_jsonable(services.status(session, config, host=host)))
 
     # ------------------------------------------------------------------ pages
     def page_viewer(session: Any, request: Request) -> Any:
@@ -582,7 +588,7 @@ def create_app(config: ServerConfig) -> FastAPI:
             raise Unauthorized("log in to submit")
         length = request.headers.get("content-length")
         slack = 64 * 2**10  # the form's other fields and multipart boundaries
-        if length is not None and length.isdigit() and int(length) > limit + slack:
+        if length is not None and length.isascii() and length.isdigit() and int(length) > limit + slack:
             raise TooLarge(f"upload over the limit of {config.upload_limit_mb} MiB", limit_bytes=limit)
         counted = Request(request.scope, receive=_counting(request.receive, limit + slack))
         try:
@@ -679,15 +685,29 @@ def create_app(config: ServerConfig) -> FastAPI:
     def status_page(request: Request) -> Response:
         with sessions() as session:
             viewer = page_viewer(session, request)
-            status = _jsonable(services.status(session, config))
+            host = viewer is not None and viewer.privileged
+            status = _jsonable(services.status(session, config, host=host))
         return render(
             request,
             "status.html",
             viewer=viewer,
             status=status,
+            host=host,
             phase_names=[p.name for p in config.phases],
             job_timeout_s=config.queue.job_timeout_s,
         )
+
+    @app.get("/host/failures", response_class=HTMLResponse)
+    def failures_page(request: Request) -> Response:
+        """Jobs that failed for good, with their host logs: the host's (and admin's) only."""
+        with sessions() as session:
+            viewer = page_viewer(session, request)
+            if viewer is None:
+                return login_redirect(request)
+            if not viewer.privileged:
+                raise Forbidden("this page is the host's")
+            failed = services.failed_jobs(session, limit=100)
+        return render(request, "failures.html", viewer=viewer, failed=failed)
 
     @app.get("/login", response_class=HTMLResponse)
     def login_page(request: Request, next: str | None = None) -> Response:

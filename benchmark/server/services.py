@@ -44,6 +44,7 @@ import csv
 import dataclasses
 import datetime
 import io
+import json
 import logging
 import os
 import re
@@ -87,12 +88,13 @@ from graspnet_planar.sources.graspnet import SPLITS
 
 __all__ = [
     "ClaimedJob", "Conflict", "Forbidden", "Invalid", "NotFound", "PhaseClosed", "QuotaExceeded", "ServiceError",
-    "TooLarge", "Unauthorized", "accept_submission", "authenticate", "cancel_submission", "claim_job",
-    "complete_job", "create_team", "fail_job", "freeze_phase", "get_submission", "get_team", "heartbeat", "issue_token",
-    "leaderboard", "leaderboard_columns", "leaderboard_csv", "list_phases", "list_submissions", "list_teams",
-    "me_view", "metrics_from_report", "phase_or_404", "phase_view", "quota_status", "register_worker",
-    "release_job", "requeue_stale", "rerun", "reveal_phase", "revoke_tokens", "scores_visible", "status",
-    "submission_report", "submission_view", "submissions_for_host", "worker_heartbeat", "worker_stopped",
+    "TooLarge", "Unauthorized", "accept_submission", "authenticate", "cancel_submission", "claim_job", "comparable",
+    "complete_job", "configured_phase", "create_team", "fail_job", "fail_retired_jobs", "failed_jobs", "freeze_phase",
+    "get_submission", "get_team", "heartbeat", "issue_token", "leaderboard", "leaderboard_columns", "leaderboard_csv",
+    "list_phases", "list_submissions", "list_teams", "me_view", "metrics_from_report", "notify_failure",
+    "phase_or_404", "phase_view", "quota_status", "register_worker", "release_job", "requeue_stale", "rerun",
+    "retired_error", "reveal_phase", "revoke_tokens", "scores_visible", "status", "submission_report",
+    "submission_view", "submissions_for_host", "worker_heartbeat", "worker_stopped",
 ]  # fmt: skip
 
 log = logging.getLogger(__name__)
@@ -219,6 +221,17 @@ def phase_or_404(config: ServerConfig, name: str) -> PhaseConfig:
         if phase.name == name:
             return phase
     raise NotFound(f"no phase {name!r}")
+
+
+def configured_phase(config: ServerConfig, name: str) -> PhaseConfig | None:
+    """The phase named ``name``, or None when the config no longer has it (a *retired* phase)."""
+    return next((p for p in config.phases if p.name == name), None)
+
+
+def retired_error(phase: str) -> str:
+    """What a participant reads on a job of a phase the host removed from the config."""
+    return (f"phase {phase!r} was retired by the host (it is no longer part of this benchmark), so this "
+            "submission will not be scored; ask the host if you expected it to be")  # fmt: skip
 
 
 def _phase(config: ServerConfig, phase: PhaseConfig | str) -> PhaseConfig:
@@ -365,16 +378,35 @@ def _check_open(session: Session, phase: PhaseConfig, now: datetime.datetime) ->
 
 
 # ----------------------------------------------------------------------------- submissions
-def _metadata_problems(method: str | None, paper_url: str | None, code_url: str | None) -> list[dict[str, Any]]:
+#: Longest ``method`` and URL shown on the site (characters, after cleaning).
+METHOD_MAX_CHARS, URL_MAX_CHARS = 200, 500
+#: Bidirectional controls (embeddings, overrides, isolates, marks) and C0/C1 control characters:
+#: removed from participant text, so a name cannot reorder what the leaderboard shows around it.
+_UNSHOWN = re.compile("[\u202a-\u202e\u2066-\u2069\u200e\u200f\u061c\x00-\x1f\x7f-\x9f]")
+
+
+def clean_text(value: Any) -> Any:
+    """A participant's metadata string without bidirectional or control characters, stripped (None if empty);
+    anything that is not a string is returned as is (and refused by the checks)."""
+    if not isinstance(value, str):
+        return value
+    return _UNSHOWN.sub("", value).strip() or None
+
+
+def _metadata_problems(
+    method: Any, paper_url: Any, code_url: Any, *, where: str = "metadata"
+) -> list[dict[str, Any]]:
     out = []
-    if method is not None and (not isinstance(method, str) or len(method) > 200):
-        out.append({"file": "metadata", "row": None, "message": "method must be a string of at most 200 characters"})
+    if method is not None and (not isinstance(method, str) or len(method) > METHOD_MAX_CHARS):
+        size = f" (got {len(method):,})" if isinstance(method, str) else ""
+        out.append({"file": where, "row": None,
+                    "message": f"method must be a string of at most {METHOD_MAX_CHARS} characters{size}"})  # fmt: skip
     for key, value in (("paper_url", paper_url), ("code_url", code_url)):
         if value is None:
             continue
-        if not isinstance(value, str) or len(value) > 500 or not value.startswith(("http://", "https://")):
-            out.append({"file": "metadata", "row": None, "message": f"{key} must be an http(s) URL of at most "
-                        "500 characters"})  # fmt: skip
+        if not isinstance(value, str) or len(value) > URL_MAX_CHARS or not value.startswith(("http://", "https://")):
+            out.append({"file": where, "row": None, "message": f"{key} must be an http(s) URL of at most "
+                        f"{URL_MAX_CHARS} characters"})  # fmt: skip
     return out
 
 
@@ -402,6 +434,32 @@ def _receive(store: ArtefactStore, upload: Any, limit: int) -> PendingUpload:
     if isinstance(upload, (bytes, bytearray)):
         return store.receive([bytes(upload)], limit)
     return store.receive(upload, limit)
+
+
+#: Problems listed one by one per distinct message (the rest counted), and in all (the rest counted).
+PROBLEMS_PER_MESSAGE, PROBLEMS_LISTED = 10, 200
+
+
+def cap_problems(problems: list[dict[str, Any]], *, per_message: int = PROBLEMS_PER_MESSAGE,
+                 total: int = PROBLEMS_LISTED) -> list[dict[str, Any]]:  # fmt: skip
+    """A long problem list made short, as missing views are: the first ``per_message`` problems of
+    each distinct message, then one problem counting the rest of that message (with the files'
+    names cut); at most ``total`` in all, then one counting what is left. The order is kept."""
+    seen: dict[str, int] = {}
+    kept: list[dict[str, Any]] = []
+    for p in problems:
+        n = seen[p["message"]] = seen.get(p["message"], 0) + 1
+        if n <= per_message:
+            kept.append(p)
+    for message, n in seen.items():
+        if n > per_message:
+            kept.append({"file": _UPLOAD_NAME, "row": None, "message": f"{n - per_message:,} more files with the "
+                         f"problem {message!r} (the first {per_message} are listed)"})  # fmt: skip
+    if len(kept) > total:
+        rest = len(kept) - total
+        kept = [*kept[:total], {"file": _UPLOAD_NAME, "row": None,
+                                "message": f"{rest:,} more problems (the first {total} are listed)"}]  # fmt: skip
+    return kept
 
 
 def _clean(text: str, path: Path) -> str:
@@ -487,6 +545,7 @@ def accept_submission(
     now, phase = _now(now), phase_or_404(config, phase_name)
     if is_baseline and not team.privileged:
         raise Forbidden("only the host can add baselines")
+    method, paper_url, code_url = clean_text(method), clean_text(paper_url), clean_text(code_url)
     if problems := _metadata_problems(method, paper_url, code_url):
         raise Invalid("bad submission metadata", problems)
     if not is_baseline:
@@ -496,9 +555,13 @@ def accept_submission(
     pending = _receive(store, upload_path_or_stream, config.upload_limit_bytes)
     try:
         problems, meta = _validate_upload(config, phase, pending.path)
+        if not problems:  # submission.json's own metadata obeys the same limits as the form's
+            meta = {**meta, **{k: clean_text(meta.get(k)) for k in ("method", "paper_url", "code_url")}}
+            problems = _metadata_problems(None if method else meta["method"], None if paper_url else meta["paper_url"],
+                                          None if code_url else meta["code_url"], where="submission.json")  # fmt: skip
         if problems:
-            raise Invalid(f"the submission has {len(problems)} problem{'s' * (len(problems) != 1)}; "
-                          "nothing was queued", problems)  # fmt: skip
+            raise Invalid(f"the submission has {len(problems):,} problem{'s' * (len(problems) != 1)}; "
+                          "nothing was queued", cap_problems(problems))  # fmt: skip
         with write_transaction(session):
             if not is_baseline:
                 if _is_pg(session):  # serialise this team's submissions (SQLite: BEGIN IMMEDIATE did)
@@ -579,17 +642,20 @@ def submission_view(session: Session, config: ServerConfig, sub: Submission, *, 
     ``started_at``, ``finished_at``, ``queue_position`` (1-based among the queued jobs of its
     evaluator version; None unless queued), ``attempts``, ``max_attempts``, ``public_error``,
     ``problems``, ``evaluator_version``, ``scores`` (flat metrics at the configured evaluator
-    version, percent; None while unscored or hidden), ``scores_hidden``; for the host also
+    version, percent; None while unscored or hidden), ``scores_hidden``, ``phase_retired`` (the
+    phase is no longer in the config: still listed, scores shown to the host only); for the host also
     ``host_log`` and ``results`` (every evaluator version's metrics).
     """
-    phase = phase_or_404(config, sub.phase)
+    phase = configured_phase(config, sub.phase)
     job = _latest_job(session, sub.id)
-    visible = scores_visible(session, phase, viewer)
+    # a retired phase's visibility is unknown now (it may have been blind): only the host sees its scores
+    privileged = viewer is not None and viewer.privileged
+    visible = privileged if phase is None else scores_visible(session, phase, viewer)
     result = _result(session, sub.id, config.evaluator_version)
     team = session.get(Team, sub.team_id)
     view = {
         "id": sub.public_id, "team": team.name if team else None, "status": sub.status, "phase": sub.phase,
-        "camera": sub.camera, "format": sub.format, "method": sub.method, "paper_url": sub.paper_url,
+        "camera": sub.camera, "format": sub.format, "method": clean_text(sub.method), "paper_url": sub.paper_url,
         "code_url": sub.code_url, "extra_data": sub.extra_data, "baseline": sub.is_baseline, "sha256": sub.sha256,
         "size_bytes": sub.size_bytes, "created_at": _iso(sub.created_at), "started_at": _iso(sub.started_at),
         "finished_at": _iso(sub.finished_at),
@@ -598,7 +664,9 @@ def submission_view(session: Session, config: ServerConfig, sub: Submission, *, 
         "public_error": sub.public_error, "problems": sub.problems or [],
         "evaluator_version": config.evaluator_version,
         "scores": dict(result.metrics) if result is not None and visible else None,
-        "scores_hidden": not visible,
+        "scores_comparable": (None if result is None or phase is None else
+                              comparable(phase, result.report.get("scenes"), result.report.get("protocol"))),
+        "scores_hidden": not visible, "phase_retired": phase is None,
     }  # fmt: skip
     if viewer is not None and viewer.privileged:
         jobs = session.scalars(select(Job).where(Job.submission_id == sub.id).order_by(Job.id))
@@ -619,7 +687,10 @@ def submission_report(
     NotFound
         Not scored at this version yet, or its scores are hidden from ``viewer`` (blind phase).
     """
-    if not scores_visible(session, phase_or_404(config, sub.phase), viewer):
+    phase = configured_phase(config, sub.phase)
+    if phase is None and not (viewer is not None and viewer.privileged):
+        raise NotFound(f"no report (phase {sub.phase!r} was retired by the host)")
+    if phase is not None and not scores_visible(session, phase, viewer):
         raise NotFound("no report (scores of this phase are hidden until the host reveals them)")
     result = _result(session, sub.id, config.evaluator_version)
     if result is None:
@@ -673,6 +744,23 @@ def metrics_from_report(report: dict[str, Any]) -> dict[str, float]:
     return out
 
 
+def comparable(phase: PhaseConfig, scenes: Any, protocol: Any) -> bool:
+    """Whether a result computed over ``scenes`` with ``protocol`` (a report's ``"scenes"`` and
+    ``"protocol"``) may be ranked with the phase's current results: the same scene set and the same
+    protocol parameters. A report without those keys (not written by the scorer) is not judged."""
+    if scenes is not None:
+        try:
+            if sorted(int(s) for s in scenes) != list(phase.scenes):
+                return False
+        except (TypeError, ValueError):
+            return False
+    if protocol is not None:
+        want = json.dumps(phase.protocol_object.to_dict(), sort_keys=True)
+        if json.dumps(protocol, sort_keys=True) != want:
+            return False
+    return True
+
+
 def leaderboard_columns(phase: PhaseConfig) -> list[dict[str, str]]:
     """The score columns of a phase: overall AP, AP0.8, AP0.4, then per GraspNet split the phase covers."""
     splits = ["all"] + [s for s in _SPLIT_ORDER if any(scene in SPLITS[s] for scene in phase.scenes)]
@@ -695,7 +783,9 @@ def leaderboard(
     -------
     dict
         ``phase``, ``camera``, ``protocol``, ``evaluator_version``, ``generated_at``, ``columns``
-        (``key``, ``split``, ``metric``, ``title``), ``hidden`` (blind and unrevealed) and ``rows``
+        (``key``, ``split``, ``metric``, ``title``), ``hidden`` (blind and unrevealed),
+        ``not_comparable`` (results left out: computed over another scene set or protocol than the
+        phase's current ones, see :func:`comparable`) and ``rows``
         (``rank`` — None for baselines —, ``team``, ``method``, ``paper_url``, ``code_url``,
         ``extra_data``, ``baseline``, ``submitted_at``, ``submission_id``, ``scores``); no rows
         for non-hosts while hidden.
@@ -719,7 +809,8 @@ def leaderboard(
     if not visible:
         return board
     found = session.execute(
-        select(Submission, Result.metrics, Team.name, Team.is_host, Team.is_admin)
+        select(Submission, Result.metrics, Result.report["scenes"], Result.report["protocol"], Team.name,
+               Team.is_host, Team.is_admin)
         .join(Result, (Result.submission_id == Submission.id) & (Result.evaluator_version == config.evaluator_version))
         .join(Team, Team.id == Submission.team_id)
         .where(Submission.phase == phase.name, Submission.camera == camera,
@@ -732,7 +823,11 @@ def leaderboard(
 
     best: dict[int, tuple[Submission, dict[str, float]]] = {}
     baselines, names = [], {}
-    for sub, metrics, name, is_host, is_admin in found:
+    board["not_comparable"] = 0
+    for sub, metrics, scenes, protocol, name, is_host, is_admin in found:
+        if not comparable(phase, scenes, protocol):  # scored over other scenes or another protocol: never ranked
+            board["not_comparable"] += 1
+            continue
         names[sub.team_id] = name
         if sub.is_baseline:
             baselines.append((sub, metrics))
@@ -745,7 +840,7 @@ def leaderboard(
         if not sub.is_baseline:
             rank += 1
         board["rows"].append({
-            "rank": None if sub.is_baseline else rank, "team": names[sub.team_id], "method": sub.method,
+            "rank": None if sub.is_baseline else rank, "team": names[sub.team_id], "method": clean_text(sub.method),
             "paper_url": sub.paper_url, "code_url": sub.code_url, "extra_data": sub.extra_data,
             "baseline": sub.is_baseline, "submitted_at": _iso(sub.created_at), "submission_id": sub.public_id,
             "scores": {c["key"]: metrics.get(c["key"]) for c in board["columns"]},
@@ -782,8 +877,15 @@ def _is_number(text: str) -> bool:
 
 
 # ----------------------------------------------------------------------------- status page
-def status(session: Session, config: ServerConfig, now: datetime.datetime | None = None) -> dict[str, Any]:
+def status(
+    session: Session, config: ServerConfig, now: datetime.datetime | None = None, *, host: bool = True
+) -> dict[str, Any]:
     """Queue and worker health (no team names, no scores).
+
+    ``host=False`` (what the public ``/status`` and ``/api/v1/status`` get) keeps counts and
+    heartbeat ages only: ``running`` loses the job and worker ids, ``workers`` become
+    ``{state, alive, busy, heartbeat_age_s, jobs_done}`` without id, host name, PID, evaluator
+    version or job, and ``worker_counts`` (``total``, ``alive``, ``busy``) is added for both.
 
     Returns
     -------
@@ -819,7 +921,7 @@ def status(session: Session, config: ServerConfig, now: datetime.datetime | None
     def age(t: datetime.datetime | None) -> float | None:
         return None if t is None else round((now - t).total_seconds(), 1)
 
-    return {
+    full: dict[str, Any] = {
         "now": _iso(now),
         "evaluator_version": config.evaluator_version,
         "queue": {"length": sum(by_phase.values()), "by_phase": by_phase, "by_version": by_version,
@@ -832,6 +934,21 @@ def status(session: Session, config: ServerConfig, now: datetime.datetime | None
                      "heartbeat_age_s": age(w.heartbeat_at), "stopped_at": _iso(w.stopped_at),
                      "alive": w.stopped_at is None and (now - w.heartbeat_at).total_seconds() < timeout,
                      "current_job": w.current_job_id, "jobs_done": w.jobs_done} for w in workers],
+    }  # fmt: skip
+    for w in full["workers"]:
+        w["state"] = ("stopped" if w["stopped_at"] else "not responding" if not w["alive"] else
+                      "scoring" if w["current_job"] else "idle")  # fmt: skip
+    full["worker_counts"] = {"total": len(workers), "alive": sum(w["alive"] for w in full["workers"]),
+                             "busy": sum(bool(w["alive"] and w["current_job"]) for w in full["workers"])}  # fmt: skip
+    if host:
+        return full
+    public_running = ("phase", "camera", "attempts", "started_at", "heartbeat_age_s")
+    public_worker = ("state", "alive", "heartbeat_age_s", "jobs_done")
+    return {
+        **full,
+        "running": [{k: r[k] for k in public_running} for r in full["running"]],
+        "workers": [{**{k: w[k] for k in public_worker}, "busy": bool(w["alive"] and w["current_job"])}
+                    for w in full["workers"]],
     }  # fmt: skip
 
 
@@ -890,12 +1007,14 @@ def claim_job(
     now = _now(now)
     store = ArtefactStore(config.artefacts)
     with session_factory() as session, write_transaction(session):
+        configured = select(Submission.id).where(Submission.phase.in_([p.name for p in config.phases]))
         q = (
             select(Job)
-            .where(Job.status == "queued", Job.evaluator_version == config.evaluator_version)
+            .where(Job.status == "queued", Job.evaluator_version == config.evaluator_version,
+                   Job.submission_id.in_(configured))  # never a retired phase's job; only the job row is locked
             .order_by(Job.priority.desc(), Job.id)
             .limit(1)
-        )
+        )  # fmt: skip
         job = session.scalar(_locked(session, q, skip_locked=True))
         if job is None:
             return None
@@ -986,8 +1105,12 @@ def fail_job(
     retryable: bool,
     problems: list[dict[str, Any]] | None = None,
     now: datetime.datetime | None = None,
+    config: ServerConfig | None = None,
 ) -> bool:
     """Record a failed attempt: requeued when ``retryable`` and attempts remain, else failed for good.
+
+    A retryable failure that used the last attempt (the scorer's fault, not the submission's) is
+    reported to the host through ``config.notify`` (:func:`notify_failure`) once committed.
 
     ``public_error`` (and ``problems``) are shown to the participant; ``host_log`` (tracebacks) is
     appended to the job's host-only log. Fenced like :func:`complete_job`; returns False when the
@@ -1006,14 +1129,17 @@ def fail_job(
             job.status, job.lease, job.worker_id = "queued", None, None
         else:
             job.status, job.finished_at = "failed", now
+        event = _failure_event(session, job, now) if retryable and not again else None
         if problems is not None:
             sub = session.get(Submission, job.submission_id)
             if sub is not None:
-                sub.problems = problems
+                sub.problems = cap_problems(problems)
         session.execute(update(Worker).where(Worker.current_job_id == job_id).values(current_job_id=None))
         session.flush()
         _sync_submission(session, job.submission_id, now)
     log.info("job %d attempt failed (%s)", job_id, "requeued" if again else "failed for good")
+    if event is not None and config is not None:
+        notify_failure(config, event)
     return True
 
 
@@ -1043,7 +1169,7 @@ def requeue_stale(
     when they used ``max_attempts``. Returns how many were handled."""
     now = _now(now)
     cutoff = now - datetime.timedelta(seconds=config.queue.job_timeout_s)
-    n = 0
+    n, events = 0, []
     with session_factory() as session, write_transaction(session):
         q = select(Job).where(Job.status == "running", Job.heartbeat_at < cutoff).order_by(Job.id)
         for job in session.scalars(_locked(session, q, skip_locked=True)).all():
@@ -1053,6 +1179,7 @@ def requeue_stale(
                 job.status, job.finished_at = "failed", now
                 job.public_error = (f"the scorer stopped responding on attempt {job.attempts} of {job.max_attempts}; "
                                     "the host has been told")  # fmt: skip
+                events.append(_failure_event(session, job, now))
             else:
                 job.status, job.lease, job.worker_id = "queued", None, None
                 job.public_error = (f"the worker scoring this stopped responding (attempt {job.attempts} of "
@@ -1063,7 +1190,110 @@ def requeue_stale(
             n += 1
     if n:
         log.warning("requeued or failed %d stale jobs", n)
+    for event in events:
+        notify_failure(config, event)
     return n
+
+
+def fail_retired_jobs(
+    session_factory: sessionmaker[Session], config: ServerConfig, *, now: datetime.datetime | None = None
+) -> int:
+    """Queued and running jobs of phases no longer in ``config`` end as failed, with :func:`retired_error`.
+
+    Called at server start-up and by every worker before it claims: a worker never claims (or dies
+    on) such a job, and a worker still scoring one under an old config loses its lease. Returns how
+    many jobs were failed.
+    """
+    now = _now(now)
+    retired = select(Submission.id).where(Submission.phase.not_in([p.name for p in config.phases]))
+    q = select(Job).where(Job.status.in_(("queued", "running")), Job.submission_id.in_(retired)).order_by(Job.id)
+    with session_factory() as session:  # a read first: no write lock taken on every worker poll
+        if session.scalar(select(func.count()).select_from(q.subquery())) == 0:
+            return 0
+    n = 0
+    with session_factory() as session, write_transaction(session):
+        for job in session.scalars(_locked(session, q, skip_locked=True)).all():
+            sub = session.get(Submission, job.submission_id)
+            phase = sub.phase if sub is not None else "?"
+            _append_log(job, f"phase {phase!r} is not in the config; the job failed", now)
+            job.status, job.finished_at, job.lease = "failed", now, None
+            job.public_error = retired_error(phase)
+            session.execute(update(Worker).where(Worker.current_job_id == job.id).values(current_job_id=None))
+            session.flush()
+            _sync_submission(session, job.submission_id, now)
+            n += 1
+    if n:
+        log.warning("%d queued or running jobs of retired phases failed", n)
+    return n
+
+
+def _failure_event(session: Session, job: Job, now: datetime.datetime) -> dict[str, Any]:
+    sub = session.get(Submission, job.submission_id)
+    team = session.get(Team, sub.team_id) if sub is not None else None
+    return {
+        "event": "job_failed", "at": _iso(now), "job": job.id, "submission": sub.public_id if sub else None,
+        "team": team.name if team else None, "phase": sub.phase if sub else None,
+        "camera": sub.camera if sub else None, "evaluator_version": job.evaluator_version,
+        "attempts": job.attempts, "max_attempts": job.max_attempts, "public_error": job.public_error,
+        "host_log_tail": (job.host_log or "")[-4000:],
+    }  # fmt: skip
+
+
+def notify_failure(config: ServerConfig, event: dict[str, Any]) -> None:
+    """Tell the host that a job failed for good, as ``config.notify`` says (nothing when it is off).
+
+    The ``command`` runs with the event as JSON on stdin and as ``GRASPNET_PLANAR_EVENT`` (the JSON),
+    ``GRASPNET_PLANAR_JOB``, ``GRASPNET_PLANAR_SUBMISSION``, ``GRASPNET_PLANAR_PHASE`` and
+    ``GRASPNET_PLANAR_ERROR`` in its environment; the ``webhook_url`` gets the event as a JSON POST
+    (``{"benchmark": ..., **event}``). Each waits at most ``notify.timeout_s``; a failing
+    notification is logged and never raised (the job's outcome is already recorded).
+    """
+    notify = config.notify
+    if not notify.enabled:
+        return
+    payload = {"benchmark": config.name, **event}
+    body = json.dumps(payload)
+    if notify.command:
+        import subprocess
+
+        env = {**os.environ, "GRASPNET_PLANAR_EVENT": body, "GRASPNET_PLANAR_JOB": str(event.get("job")),
+               "GRASPNET_PLANAR_SUBMISSION": str(event.get("submission")),
+               "GRASPNET_PLANAR_PHASE": str(event.get("phase")),
+               "GRASPNET_PLANAR_ERROR": str(event.get("public_error"))}  # fmt: skip
+        try:
+            done = subprocess.run(list(notify.command), input=body.encode(), env=env, timeout=notify.timeout_s,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, check=False)  # fmt: skip
+            if done.returncode:
+                log.error("notify command %s exited %d: %s", notify.command[0], done.returncode,
+                          done.stderr.decode(errors="replace")[-500:])  # fmt: skip
+        except (OSError, subprocess.SubprocessError) as exc:
+            log.error("notify command %s failed: %s", notify.command[0], exc)
+    if notify.webhook_url:
+        import httpx
+
+        try:
+            headers = {"Content-Type": "application/json", "User-Agent": "graspnet-planar"}
+            response = httpx.post(notify.webhook_url, content=body, timeout=notify.timeout_s, headers=headers)
+            if response.status_code >= 300:
+                log.error("notify webhook answered %d", response.status_code)
+        except httpx.HTTPError as exc:
+            log.error("notify webhook %s failed: %s", notify.webhook_url, exc)
+
+
+def failed_jobs(session: Session, *, limit: int = 50) -> list[dict[str, Any]]:
+    """The most recent jobs that failed for good, newest first (host only: team names, host logs)."""
+    q = (
+        select(Job, Submission, Team.name)
+        .join(Submission, Submission.id == Job.submission_id)
+        .join(Team, Team.id == Submission.team_id)
+        .where(Job.status == "failed")
+        .order_by(Job.finished_at.desc(), Job.id.desc())
+        .limit(limit)
+    )
+    return [{"job": j.id, "submission": s.public_id, "team": name, "phase": s.phase, "camera": s.camera,
+             "attempts": j.attempts, "max_attempts": j.max_attempts, "finished_at": _iso(j.finished_at),
+             "public_error": j.public_error, "host_log_tail": (j.host_log or "")[-2000:]}
+            for j, s, name in session.execute(q).all()]  # fmt: skip
 
 
 def register_worker(
@@ -1126,6 +1356,9 @@ def rerun(
         if submission_ids is not None and (missing := wanted - {s.public_id for s in subs}):
             raise NotFound(f"no such (or cancelled) submission{'s' * (len(missing) > 1)}: {', '.join(sorted(missing))}")
         for sub in subs:
+            if configured_phase(config, sub.phase) is None:
+                log.info("re-run: submission %s skipped: phase %r is retired", sub.public_id, sub.phase)
+                continue
             active_q = select(func.count(Job.id)).where(
                 Job.submission_id == sub.id, Job.evaluator_version == version, Job.status.in_(("queued", "running"))
             )
