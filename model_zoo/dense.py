@@ -14,6 +14,9 @@ A dense model predicts, at every pixel, five maps (:data:`DENSE_MAPS`):
 ``depth_offset``
     ``(d − D(p)) / offset_scale``: the label's fingertip depth minus the input depth at that pixel.
 
+Losses (:func:`dense_losses`): Q over every pixel; the angle, width and depth-offset maps only inside
+labels (``DenseSpec.regression_pixels``; the originals train the angle and width everywhere).
+
 Targets (:func:`draw_dense_targets`) follow GG-CNN's ``GraspRectangle.draw``: each label paints its
 compact rectangle — ``length_fraction`` (1/3) of the opening along the closing axis, the full jaw
 size across it; where rectangles overlap, the one of higher quality wins (every map comes from
@@ -87,6 +90,14 @@ class DenseSpec:
         a briefly trained model still proposes its best guesses (GG-CNN uses 0.2).
     max_detections : int
         Most grasps per image.
+    regression_pixels : {"labels", "all"}
+        Where the width and angle maps are trained. ``"labels"`` (default): only inside the labels'
+        compact rectangles, as the depth offset always is — these maps are read only at a peak of
+        Q, and a background target of 0 (a zero-width, angle-less grasp) is never a valid output.
+        ``"all"``: every pixel, background included (GG-CNN's and GR-ConvNet's original loss), which
+        pulls the width map toward 0 everywhere until a long schedule separates it: briefly trained
+        models then find the right centres but decode jaws of a few pixels (docs/zoo.md, "the width
+        defect").
     """
 
     length_fraction: float = 1.0 / 3.0
@@ -99,6 +110,7 @@ class DenseSpec:
     peak_min_distance: int = 5
     peak_threshold: float | None = None
     max_detections: int = 200
+    regression_pixels: Literal["labels", "all"] = "labels"
 
     def __post_init__(self) -> None:
         positive = ("length_fraction", "width_scale", "offset_scale")
@@ -110,6 +122,8 @@ class DenseSpec:
             raise ConfigError(f"quality must be 'score' or 'binary', got {self.quality!r}")
         if self.depth_mode not in ("offset", "center"):
             raise ConfigError(f"depth_mode must be 'offset' or 'center', got {self.depth_mode!r}")
+        if self.regression_pixels not in ("labels", "all"):
+            raise ConfigError(f"regression_pixels must be 'labels' or 'all', got {self.regression_pixels!r}")
         for name in ("peak_min_distance", "max_detections"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < (0 if name[0] == "p" else 1):
@@ -220,9 +234,14 @@ def dense_losses(
     covered: torch.Tensor,
     *,
     kind: Literal["mse", "smooth_l1"] = "mse",
+    regression_pixels: Literal["labels", "all"] = "labels",
 ) -> dict[str, torch.Tensor]:
-    """The dense models' losses: Q, cos, sin and width over every pixel (GG-CNN, GR-ConvNet), the depth
-    offset only inside labels; the total under ``"loss"``.
+    """The dense models' losses, the total under ``"loss"``.
+
+    Q is trained over every pixel (GG-CNN, GR-ConvNet); the depth offset only inside labels; cos,
+    sin and width inside labels (``regression_pixels="labels"``) or over every pixel (``"all"``, the
+    originals' loss; see :class:`DenseSpec`). A batch without labels gives the masked maps a zero
+    loss that keeps the graph.
 
     Parameters
     ----------
@@ -230,16 +249,24 @@ def dense_losses(
     targets : (B, 5, H, W)
     covered : (B, H, W) bool
     kind : {"mse", "smooth_l1"}
+    regression_pixels : {"labels", "all"}
     """
     loss_fn = F.mse_loss if kind == "mse" else F.smooth_l1_loss
+    any_label = bool(covered.any())
+
+    def masked(i: int) -> torch.Tensor:
+        if any_label:
+            return loss_fn(pred[:, i][covered], targets[:, i][covered])
+        return pred[:, i].sum() * 0.0  # keeps the graph, no signal
+
     out = {}
     for i, name in enumerate(DENSE_MAPS[:4]):
-        out[f"loss_{name}"] = loss_fn(pred[:, i], targets[:, i])
-    if pred.shape[1] == 5:
-        if bool(covered.any()):
-            out["loss_depth_offset"] = loss_fn(pred[:, 4][covered], targets[:, 4][covered])
+        if name == "quality" or regression_pixels == "all":
+            out[f"loss_{name}"] = loss_fn(pred[:, i], targets[:, i])
         else:
-            out["loss_depth_offset"] = pred[:, 4].sum() * 0.0  # keeps the graph, no signal
+            out[f"loss_{name}"] = masked(i)
+    if pred.shape[1] == 5:
+        out["loss_depth_offset"] = masked(4)
     out["loss"] = torch.stack(list(out.values())).sum()
     return out
 
@@ -453,7 +480,7 @@ class DenseGraspNet(nn.Module):
     def forward(self, batch: Batch) -> dict[str, torch.Tensor]:
         pred = self.maps(batch)
         targets, covered = self.targets(batch)
-        return dense_losses(pred, targets, covered, kind=self.loss_kind)
+        return dense_losses(pred, targets, covered, kind=self.loss_kind, regression_pixels=self.spec.regression_pixels)
 
     @torch.no_grad()
     def predict(self, batch: Batch) -> list[torch.Tensor]:

@@ -71,6 +71,7 @@ def ggcnn2(
     peak_min_distance: int = 5,
     peak_threshold: float | None = None,
     max_detections: int = 200,
+    regression_pixels: Literal["labels", "all"] = "labels",
 ) -> GGCNN2:
     """Build GG-CNN2.
 
@@ -79,13 +80,14 @@ def ggcnn2(
     input : {"d", "rgb", "rgbd"}
         Network input; the original is depth only.
     depth_mode, center_offset, length_fraction, width_scale, offset_scale, quality, quality_floor,
-    peak_min_distance, peak_threshold, max_detections
+    peak_min_distance, peak_threshold, max_detections, regression_pixels
         See :class:`model_zoo.dense.DenseSpec`.
     """
     spec = DenseSpec(
         length_fraction=length_fraction, width_scale=width_scale, offset_scale=offset_scale, quality=quality,
         quality_floor=quality_floor, depth_mode=depth_mode, center_offset=center_offset,
         peak_min_distance=peak_min_distance, peak_threshold=peak_threshold, max_detections=max_detections,
+        regression_pixels=regression_pixels,
     )  # fmt: skip
     if input not in ("d", "rgb", "rgbd"):
         raise ConfigError(f"input must be 'd', 'rgb' or 'rgbd', got {input!r}")

@@ -92,6 +92,7 @@ def grconvnet(
     peak_min_distance: int = 5,
     peak_threshold: float | None = None,
     max_detections: int = 200,
+    regression_pixels: Literal["labels", "all"] = "labels",
 ) -> GRConvNet:
     """Build GR-ConvNet (the ``grconvnet3`` variant).
 
@@ -104,7 +105,7 @@ def grconvnet(
     dropout : float
         Dropout probability before the heads (the training script's default 0.1; 0 = off).
     depth_mode, center_offset, length_fraction, width_scale, offset_scale, quality, quality_floor,
-    peak_min_distance, peak_threshold, max_detections
+    peak_min_distance, peak_threshold, max_detections, regression_pixels
         See :class:`model_zoo.dense.DenseSpec`.
     """
     if isinstance(channel_size, bool) or not isinstance(channel_size, int) or channel_size < 1:
@@ -115,6 +116,7 @@ def grconvnet(
         length_fraction=length_fraction, width_scale=width_scale, offset_scale=offset_scale, quality=quality,
         quality_floor=quality_floor, depth_mode=depth_mode, center_offset=center_offset,
         peak_min_distance=peak_min_distance, peak_threshold=peak_threshold, max_detections=max_detections,
+        regression_pixels=regression_pixels,
     )  # fmt: skip
     if input not in ("d", "rgb", "rgbd"):
         raise ConfigError(f"input must be 'd', 'rgb' or 'rgbd', got {input!r}")

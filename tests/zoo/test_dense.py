@@ -211,3 +211,59 @@ def test_spec_validation():
         DenseSpec(max_detections=0)
     with pytest.raises(ConfigError, match="peak_threshold"):
         DenseSpec(peak_threshold=float("nan"))
+
+
+@pytest.mark.parametrize("scale", [0.125, 0.25, 1.0])
+def test_width_round_trip_in_original_pixels(scale):
+    """A label of 150 px (original image) → the dataset's batch pixels (× scale) → the width target
+    150 / 300 = 0.5 (width_scale is in original pixels) → decoded at its peak → back to the
+    original image by to_original_pixels: 150 px again; the angle, depth and centre too."""
+    from model_zoo.predict import to_original_pixels
+
+    intrinsics = (927.17, 927.37, 651.32, 349.62, 1280, 720)
+    meta = ViewMeta(scene=0, camera="realsense", view=0, scale=scale, intrinsics=intrinsics)
+    original = np.array([[640.0, 360.0, 0.52, 150.0, 40.0, 0.3, 0.8]])
+    batch_rows = original.copy()
+    batch_rows[:, [0, 1, 3, 4]] *= scale  # what ShardDataset does to the labels
+    height, width = round(720 * scale), round(1280 * scale)
+    depth = torch.full((1, height, width), 0.5)
+    maps, covered = draw_dense_targets(torch.tensor(batch_rows, dtype=torch.float32), depth, scale=scale, spec=SPEC)
+    cv, cu = round(360 * scale), round(640 * scale)
+    assert bool(covered[cv, cu])
+    assert float(maps[3, cv, cu]) == pytest.approx(150.0 / 300.0)
+    assert float(maps[1, cv, cu]) == pytest.approx(math.cos(0.6), abs=1e-6)
+    assert float(maps[2, cv, cu]) == pytest.approx(math.sin(0.6), abs=1e-6)
+    assert float(maps[4, cv, cu]) == pytest.approx(0.02 / 0.05, abs=1e-5)
+    decoded = decode_peaks(maps, depth, torch.tensor([[cv, cu]]), meta, spec=SPEC)
+    back = to_original_pixels(decoded.numpy().astype(np.float64), meta)
+    np.testing.assert_allclose(back[0, [0, 1]], [cu / scale, cv / scale])
+    np.testing.assert_allclose(back[0, [2, 3, 5]], original[0, [2, 3, 5]], rtol=1e-5, atol=1e-5)
+    expected_h = GripperSpec().finger_height * 927.17 / 0.52  # finger height in original pixels at d
+    assert back[0, 4] == pytest.approx(expected_h, rel=1e-5)
+
+
+def test_width_and_angle_train_only_inside_labels():
+    """The width and angle maps learn where labels are (regression_pixels="labels", the default): a
+    background pixel gives them no gradient, so they are not pulled toward a zero-width grasp;
+    regression_pixels="all" (GG-CNN's loss) trains them everywhere. Q always trains everywhere."""
+    pred = torch.full((1, 5, 6, 6), 0.3, requires_grad=True)
+    targets = torch.zeros(1, 5, 6, 6)
+    targets[0, 3, 2, 2] = 0.5
+    covered = torch.zeros(1, 6, 6, dtype=torch.bool)
+    covered[0, 2, 2] = True
+    losses = dense_losses(pred, targets, covered)
+    assert float(losses["loss_width"].detach()) == pytest.approx(0.2**2)
+    losses["loss"].backward()
+    grad = pred.grad[0]
+    assert int((grad[0] != 0).sum()) == 36  # Q: every pixel
+    for channel in (1, 2, 3, 4):  # cos, sin, width, depth offset: the covered pixel only
+        assert int((grad[channel] != 0).sum()) == 1 and float(grad[channel, 2, 2]) != 0.0
+    pred.grad = None
+    everywhere = dense_losses(pred, targets, covered, regression_pixels="all")
+    assert float(everywhere["loss_width"].detach()) == pytest.approx((35 * 0.3**2 + 0.2**2) / 36)
+    everywhere["loss"].backward()
+    assert all(int((pred.grad[0, c] != 0).sum()) == 36 for c in (0, 1, 2, 3))
+    none = dense_losses(pred, targets, torch.zeros_like(covered))
+    assert float(none["loss_width"].detach()) == 0.0 and none["loss_width"].requires_grad
+    with pytest.raises(ConfigError, match="regression_pixels"):
+        DenseSpec(regression_pixels="some")  # type: ignore[arg-type]
