@@ -45,8 +45,10 @@ if TYPE_CHECKING:
     import torch
 
 __all__ = [
+    "PRETRAINED_MODELS",
     "EpochBatchSampler",
     "TrainResult",
+    "check_backbone_weights",
     "latest_checkpoint",
     "lr_factor",
     "make_dataset",
@@ -202,6 +204,36 @@ def _set_rng_state(state: dict[str, Any] | None) -> None:
         torch.cuda.set_rng_state_all(state["torch_cuda"])
 
 
+#: Models whose recipes start from ImageNet-initialised ResNets (DGCAN, Chu et al.): training them needs
+#: ``model.pretrained`` — a local torchvision ``state_dict`` file, or ``"none"`` to train from random
+#: weights on purpose.
+PRETRAINED_MODELS = ("dgcan", "chu")
+
+
+def check_backbone_weights(config: ZooConfig) -> None:
+    """Refuse to train a :data:`PRETRAINED_MODELS` recipe whose ``model.pretrained`` is unset.
+
+    The paper starts both DGCAN streams from ImageNet weights; two ResNet-50s from random weights
+    with frozen batch norm train to nothing, and nothing would say so.
+
+    Raises
+    ------
+    ConfigError
+        Naming the recipe, the option and both ways out.
+    """
+    from model_zoo.dgcan.backbone import NO_WEIGHTS
+
+    if config.model.name not in PRETRAINED_MODELS or config.model.options.get("pretrained") is not None:
+        return
+    backbone = config.model.options.get("backbone", "resnet50")
+    raise ConfigError(
+        f"recipe {config.name}: model.pretrained is not set, so both {backbone} streams of {config.model.name} "
+        f"would start from random weights (the paper starts from ImageNet). Give a local torchvision "
+        f"state_dict with --set model.pretrained='{backbone}.pth' (nothing is downloaded), or train from "
+        f"random weights on purpose with --set model.pretrained='{NO_WEIGHTS}'"
+    )
+
+
 def make_dataset(
     config: ZooConfig,
     shards: str | os.PathLike[str],
@@ -266,7 +298,8 @@ def train(
     Raises
     ------
     ConfigError
-        A run already in ``out`` (without ``resume``), a resume that does not match, no CUDA.
+        A run already in ``out`` (without ``resume``), a resume that does not match, no CUDA, a
+        DGCAN or Chu recipe without ``model.pretrained`` (:func:`check_backbone_weights`).
     NonFiniteError
         The loss became NaN or infinite (without loss scaling); names the iteration and the parts.
     SourceDataError
@@ -277,6 +310,7 @@ def train(
 
     from model_zoo.registry import build_model
 
+    check_backbone_weights(config)
     out = Path(out)
     shards = Path(shards if shards is not None else config.data.shards)
     t_cfg = config.train

@@ -44,6 +44,7 @@ __all__ = [
     "BACKBONES",
     "DEPTH_INITS",
     "NORMS",
+    "NO_WEIGHTS",
     "ResNetStages",
     "build_resnet",
     "load_resnet_weights",
@@ -59,6 +60,9 @@ _BUILDERS: dict[str, Callable[..., resnet.ResNet]] = {
 }
 #: Backbones a builder accepts (ResNet-50 is the paper's; the smaller ones are for quick tests).
 BACKBONES = tuple(_BUILDERS)
+
+#: ``model.pretrained`` value that asks for random backbone weights explicitly (training refuses an unset one).
+NO_WEIGHTS = "none"
 #: Normalisation layers of the streams.
 NORMS = ("frozen", "batch")
 #: Depth-stream initialisations: the paper's ImageNet weights, or the official code's zero residuals.
@@ -160,7 +164,8 @@ def build_resnet(
     norm : {"frozen", "batch"}
         Normalisation layers (see the module docstring).
     weights : path-like, optional
-        Local torchvision ResNet ``state_dict`` file; None keeps the random initialisation.
+        Local torchvision ResNet ``state_dict`` file; None or ``"none"`` (the recipes' explicit
+        "train from random weights", :data:`NO_WEIGHTS`) keeps the random initialisation.
     zero_init_residual : bool
         Zero the last BN scale of every residual block (torchvision's / mmdetection's option).
 
@@ -172,7 +177,7 @@ def build_resnet(
     _check_choice("norm", norm, NORMS)
     norm_layer = FrozenBatchNorm2d if norm == "frozen" else nn.BatchNorm2d
     model = _BUILDERS[backbone](weights=None, norm_layer=norm_layer, zero_init_residual=zero_init_residual)
-    if weights is not None:
+    if weights is not None and str(weights) != NO_WEIGHTS:
         load_resnet_weights(model, weights)
     return model
 

@@ -85,7 +85,8 @@ def test_dgcan_overfits_a_tiny_batch_through_the_recipe(tiny_shards: Path, tmp_p
     the total loss falls below half of its start (measured: 4.09 → 1.79, mean of the first and last three)."""
     from model_zoo.data import collate_views
 
-    small = ["model.name=dgcan", "model.backbone='resnet18'", "model.norm='batch'", "model.anchor_sizes=[4, 8, 16, 32]",
+    small = ["model.name=dgcan", "model.pretrained='none'", "model.backbone='resnet18'", "model.norm='batch'",
+             "model.anchor_sizes=[4, 8, 16, 32]",
              "model.gpn_samples=128", "model.train_pre_nms=500", "model.train_proposals=100", "model.roi_samples=16",
              "model.roi_pool='avg'", "model.reg_normalizer='samples'"]  # fmt: skip
     options = ["train.max_iters=30", "train.lr=0.01", "data.flip_prob=0.0", "data.rotate_prob=0.0",
@@ -193,3 +194,19 @@ def test_checkpoint_write_failure_leaves_nothing(tmp_path: Path) -> None:
     with pytest.raises(OutputError, match="cannot write the checkpoint"):
         save_checkpoint(blocked / "c.pt", Checkpoint(model={}, config={}, config_hash="0"))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+@pytest.mark.parametrize("model", ["dgcan", "chu"])
+def test_imagenet_models_refuse_to_train_without_weights(tiny_shards: Path, tmp_path: Path, model: str) -> None:
+    """DGCAN and Chu et al. start from ImageNet ResNets: an unset model.pretrained is a ConfigError that
+    names the option and both ways out; 'none' trains from random weights on purpose."""
+    short = ["train.device=cpu", "train.max_iters=1", "data.scale=0.0625", "data.num_workers=0",
+             "data.train_scenes='0'"]
+    cfg = load_zoo_config("dgcan_r50" if model == "dgcan" else "chu", short)  # short: fails fast where it trains
+    refused = r"model\.pretrained is not set.*pretrained='resnet50\.pth'.*pretrained='none'"
+    with pytest.raises(ConfigError, match=refused):
+        train(cfg, out=tmp_path / "run", shards=tiny_shards, progress=False)
+    assert not (tmp_path / "run").exists()  # refused before anything was written
+    from model_zoo.registry import build_model
+
+    build_model(load_zoo_config("cpu_dgcan" if model == "dgcan" else "cpu_chu"))  # "none": random weights, no file read
