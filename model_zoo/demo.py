@@ -117,9 +117,9 @@ def draw_predictions_beside_labels(
         font = ImageFont.load_default()
     draw.text((10, 8), f"predictions: best {min(max_grasps, len(predicted))} of {len(predicted)}", fill="black",
               font=font)  # fmt: skip
-    n_labels = len(shard_view.grasps)
-    title = f"labels: best {min(max_grasps, n_labels)} of {n_labels} — scene {scene} {camera} view {view}"
-    draw.text((width + 20, 8), f"{title}; colour = score, blue 0 → red 1", fill="black", font=font)
+    n_labels = len(shard_view.grasps)  # ASCII titles: the default font has no dashes or arrows
+    title = f"labels: best {min(max_grasps, n_labels)} of {n_labels}, scene {scene} {camera} view {view}"
+    draw.text((width + 20, 8), f"{title}; colour = score, blue 0 to red 1", fill="black", font=font)
     return canvas
 
 
