@@ -73,6 +73,8 @@ def validate_command(
     except GraspnetPlanarError as exc:
         click.echo(f"error: {exc}", err=True)
         sys.exit(2)
+    for warning in report.warnings:
+        click.echo(str(warning))
     if report:
         for problem in report:
             click.echo(str(problem))
@@ -80,7 +82,8 @@ def validate_command(
         click.echo(f"FAILED: {len(report)} problem{'s' * (len(report) != 1)} in {files} file{'s' * (files != 1)} "
                    f"of {pred}")  # fmt: skip
         sys.exit(1)
-    click.echo(f"OK: {report.views} views, {report.grasps} grasps")
+    warned = f", {len(report.warnings)} warnings (scored as graspnetAPI scores them)" if report.warnings else ""
+    click.echo(f"OK: {report.views} views, {report.grasps} grasps{warned}")
     click.echo(f"format {fmt}, camera {camera}, sha256 {digest}")
 
 

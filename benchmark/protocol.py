@@ -60,6 +60,11 @@ class Protocol:
         Only views whose camera tilt is under this angle are scored (the planar track).
     planar_grasp_depth : float or None
         Grasp depth δ used to turn planar grasps into 6-DoF ones (planar track).
+    implausible_rows : str
+        ``"refuse"``: rows outside the physical working range (fingertips nearer than 0.1 m or
+        behind the camera, absurd widths) refuse the submission; ``"warn"``: in the formats
+        graspnetAPI scores (graspnet-6dof, graspnetapi-rect) they are warnings and are scored as
+        graspnetAPI scores them (``docs/submissions.md`` lists each rule).
     gripper : GripperSpec
         The gripper of the collision model (graspnetAPI's ``collision_detection`` dimensions by
         default). Part of the protocol, so reports record it and a changed gripper needs a new name.
@@ -83,7 +88,14 @@ class Protocol:
     table_grid: float = GRASPNET_TABLE_GRID
     max_view_tilt_deg: float | None = None
     planar_grasp_depth: float | None = None
+    implausible_rows: str = "refuse"
     gripper: GripperSpec = GripperSpec()  # noqa: RUF009 - frozen dataclass, safe default
+
+    def __post_init__(self) -> None:
+        if self.implausible_rows not in ("refuse", "warn"):
+            raise ConfigError(
+                f"protocol {self.name}: implausible_rows must be 'refuse' or 'warn', got {self.implausible_rows!r}"
+            )
 
     @property
     def grasp_depth(self) -> float:
@@ -105,7 +117,8 @@ class Protocol:
         return out
 
 
-GRASPNET_1BILLION_V1 = Protocol(name="graspnet-1billion-v1")
+#: graspnetAPI 1.2.11's evaluation: every submission it scores is scored, with its numbers.
+GRASPNET_1BILLION_V1 = Protocol(name="graspnet-1billion-v1", implausible_rows="warn")
 GRASPNET_PLANAR_V1 = Protocol(
     name="graspnet-planar-v1", max_view_tilt_deg=15.0, planar_grasp_depth=GRASPNETAPI_GRASP_DEPTH
 )

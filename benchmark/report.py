@@ -79,6 +79,7 @@ def build_report(
     camera: str,
     split: str,
     submission: Mapping[str, Any],
+    warnings: Sequence[str] = (),
 ) -> dict[str, Any]:
     """The report JSON of one scored submission.
 
@@ -87,6 +88,9 @@ def build_report(
     precision : {scene: {view: (top_k, n_mu) array}}
     submission : mapping
         ``sha256``, ``format`` and the submission's metadata (method, URLs, ...).
+    warnings : sequence of str
+        Validation warnings (implausible rows scored as graspnetAPI scores them): the report keeps
+        their count and the first 20.
     """
     scenes = sorted(precision)
     per_view = []
@@ -117,6 +121,7 @@ def build_report(
         "scenes": scenes,
         "results": {**ap_summary(everything, protocol), "by_split": by_split},
         "per_view": per_view,
+        "warnings": {"count": len(warnings), "first": list(warnings[:20])},
     }
 
 

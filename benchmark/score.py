@@ -98,10 +98,13 @@ def score_submission(
             error.problems = list(problems)  # type: ignore[attr-defined]
             raise error
         meta = {"sha256": submission.sha256, **{k: v for k, v in submission.meta.items() if k != "schema"}}
+        warnings = [str(w) for w in problems.warnings]
     futures = {executor.submit(score_scene, str(root), str(pred), s, camera, protocol): s for s in scenes}
     precision = {}
     for fut in as_completed(futures):
         precision[futures[fut]] = fut.result()
         if on_scene:
             on_scene(futures[fut])
-    return build_report(protocol=protocol, precision=precision, camera=camera, split=split, submission=meta)
+    return build_report(
+        protocol=protocol, precision=precision, camera=camera, split=split, submission=meta, warnings=warnings
+    )

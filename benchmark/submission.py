@@ -110,33 +110,48 @@ class Problem:
     file: str
     row: int | None
     message: str
+    #: A warning: a row the protocol scores as graspnetAPI does although it is implausible; it does
+    #: not refuse the submission.
+    warning: bool = False
 
     def __str__(self) -> str:
-        return f"{self.file}{'' if self.row is None else f' row {self.row}'}: {self.message}"
+        tag = "warning: " if self.warning else ""
+        return f"{self.file}{'' if self.row is None else f' row {self.row}'}: {tag}{self.message}"
 
 
 class ValidationReport(list[Problem]):
-    """The problems :func:`validate` found (a list; empty = valid), plus the ``views`` and ``grasps`` it read."""
+    """The problems :func:`validate` found (a list of refusals; empty = valid), plus the ``views`` and
+    ``grasps`` it read and the ``warnings``: implausible rows the protocol scores anyway."""
 
-    def __init__(self, problems: Iterable[Problem] = (), *, views: int = 0, grasps: int = 0) -> None:
+    def __init__(
+        self, problems: Iterable[Problem] = (), *, views: int = 0, grasps: int = 0, warnings: Iterable[Problem] = ()
+    ) -> None:
         super().__init__(problems)
         self.views, self.grasps = views, grasps
+        self.warnings: list[Problem] = list(warnings)
 
 
 # ----------------------------------------------------------------------------- row checks
 class _Rows:
     """Row checks of one view file: keeps the first ``rows_listed`` bad rows per rule, then a count."""
 
-    def __init__(self, file: str, lim: SubmissionLimits, camera: CameraIntrinsics, depth: Any) -> None:
+    def __init__(
+        self, file: str, lim: SubmissionLimits, camera: CameraIntrinsics, depth: Any, *, warn_implausible: bool = False
+    ) -> None:
         self.file, self.lim, self.camera, self.depth = file, lim, camera, depth
+        self.warn_implausible = warn_implausible
         self.problems: list[Problem] = []
+        self.warnings: list[Problem] = []
 
-    def flag(self, mask: Any, what: str, describe: Callable[[int], str]) -> None:
+    def flag(self, mask: Any, what: str, describe: Callable[[int], str], *, implausible: bool = False) -> None:
+        """List the rows of ``mask``; ``implausible`` rules are warnings where the protocol says so."""
+        warning = implausible and self.warn_implausible
+        out = self.warnings if warning else self.problems
         rows, n = np.flatnonzero(mask), self.lim.rows_listed
-        self.problems += [Problem(self.file, int(r), describe(int(r))) for r in rows[:n]]
+        out += [Problem(self.file, int(r), describe(int(r)), warning) for r in rows[:n]]
         if rows.size > n:
             more = f"{rows.size - n} more rows {what} (the first {n} are listed)"
-            self.problems.append(Problem(self.file, None, more))
+            out.append(Problem(self.file, None, more, warning))
 
     def finite(self, a: npt.NDArray[np.float64], columns: tuple[str, ...]) -> Any:
         bad = ~np.isfinite(a)
@@ -156,7 +171,8 @@ class _Rows:
     def fingertip(self, ok: npt.NDArray[np.bool_], d: npt.NDArray[np.float64], describe: Callable[[int], str]) -> Any:
         lo, hi = self.lim.min_fingertip_depth, self.lim.max_fingertip_depth
         good, bounds = (d > lo) & (d < hi), f"outside ({lo:g}, {hi:g}) m"
-        self.flag(ok & ~good, f"with a fingertip depth {bounds}", lambda r: f"{describe(r)} is {bounds}")
+        self.flag(ok & ~good, f"with a fingertip depth {bounds}", lambda r: f"{describe(r)} is {bounds}",
+                  implausible=True)  # fmt: skip
         return ok & good
 
     def extent(self, ok: Any, raw: Any, unit: str, metres: Any, name: str, bound: float) -> None:
@@ -167,7 +183,8 @@ class _Rows:
             shown = "" if unit == "m" else f" ({raw[r]:.4g} {unit})"
             return f"{name} {metres[r]:.4g} m{shown} is over {bound:g} m (a unit or decoding mistake?)"
 
-        self.flag(ok & ~(raw < 0) & (np.nan_to_num(metres) > bound), f"with a {name} over {bound:g} m", too_big)
+        self.flag(ok & ~(raw < 0) & (np.nan_to_num(metres) > bound), f"with a {name} over {bound:g} m", too_big,
+                  implausible=True)  # fmt: skip
 
     def ids(self, ok: npt.NDArray[np.bool_], ids: npt.NDArray[np.float64]) -> None:
         self.flag(ok & (np.abs(np.rint(ids) - ids) > 1e-3), "with a non-integral object_id",
@@ -223,7 +240,7 @@ def _check_rect_sizes(c: _Rows, a: npt.NDArray[np.float64], ok: Any, known: Any,
         def too_big(r: int, m: Any = metres, n: str = name, b: float = bound) -> str:
             return f"{n} {m[r]:.4g} m ({where}) is over {b:g} m (a unit or decoding mistake?)"
 
-        c.flag(ok & (np.nan_to_num(metres) > bound), f"with a {name} over {bound:g} m", too_big)
+        c.flag(ok & (np.nan_to_num(metres) > bound), f"with a {name} over {bound:g} m", too_big, implausible=True)
 
 
 def _check_6dof(c: _Rows, a: npt.NDArray[np.float64], columns: tuple[str, ...]) -> None:
@@ -294,6 +311,11 @@ class FormatSpec:
 
 
 _RECT = ("center_x", "center_y", "open_x", "open_y", "height", "score", "object_id")
+
+#: The formats graspnetAPI itself scores: under a protocol with ``implausible_rows = "warn"`` their
+#: implausible rows (fingertips outside the working range, absurd sizes) are warnings, scored as
+#: graspnetAPI scores them. planar-v1 and dgcan-rect keep every rule a refusal.
+_LENIENT_FORMATS = ("graspnet-6dof", "graspnetapi-rect")
 
 #: The submission formats by name (``docs/submissions.md``; conversions in ``docs/conventions.md``).
 FORMATS: dict[str, FormatSpec] = {
@@ -775,6 +797,8 @@ def validate(
         problems.append(Problem(META_NAME, None, f'"camera" is {declared!r}, but the evaluation is for {camera!r}'))
     spec = FORMATS.get(submission.format or "")
     expected, allowed = _expected_views(dataset, scenes, camera, views, protocol)
+    warn = protocol is not None and protocol.implausible_rows == "warn" and submission.format in _LENIENT_FORMATS
+    warnings: list[Problem] = []
     files, intrinsics = submission.files(), {}
     n_views = n_grasps = 0
     for (scene, cam, view), name in sorted(files.items()):
@@ -798,10 +822,11 @@ def validate(
             k = dataset.intrinsics(scene, camera) if dataset is not None else CameraIntrinsics.preset(camera)
             intrinsics[scene] = k
         depth = dataset.depth(scene, camera, view) if spec.needs_depth_image and dataset is not None else None
-        rows = _Rows(name, lim, intrinsics[scene], depth)
+        rows = _Rows(name, lim, intrinsics[scene], depth, warn_implausible=warn)
         with np.errstate(all="ignore"):
             spec.check(rows, array.astype(np.float64), spec.columns)
         problems += rows.problems
+        warnings += rows.warnings
     empty, n = f"(0, {spec.num_columns})" if spec else "(0, C)", lim.rows_listed
     for scene in [] if submission._refused_all else scenes:
         missing = [v for v in expected[scene] if (scene, camera, v) not in files
@@ -812,7 +837,8 @@ def validate(
             problems.append(Problem(f"scene_{scene:04d}/{camera}", None, f"{len(missing) - n} more views missing "
                                     f"(the first {n} are listed): {format_id_ranges(missing[n:])}"))  # fmt: skip
     problems.sort(key=lambda p: (p.file, -1 if p.row is None else p.row, p.message))
-    return ValidationReport(problems, views=n_views, grasps=n_grasps)
+    warnings.sort(key=lambda p: (p.file, -1 if p.row is None else p.row, p.message))
+    return ValidationReport(problems, views=n_views, grasps=n_grasps, warnings=warnings)
 
 
 # ----------------------------------------------------------------------------- writer

@@ -95,7 +95,21 @@ def varied_predictions(ds: GraspNetDataset, scene: int, camera: str, view: int, 
         score=np.round(rng.random(m), 1),  # exact ties
     )
     grasps = Grasps6D.concatenate([good, wide, dup, narrow, free, near])
-    return grasps[rng.permutation(len(grasps))]
+    grasps = grasps[rng.permutation(len(grasps))]
+    # implausible but accepted by graspnetAPI (graspnet-1billion-v1 warns and scores them): fingertips
+    # under 10 cm from the camera or behind it, and zero scores; from their own generator, so the
+    # rows above stay what they were
+    extra = np.random.default_rng(1000 * scene + view)
+    m = 12
+    close = Grasps6D(
+        rotation=random_rotations(extra, m),
+        translation=np.column_stack([extra.uniform(-0.05, 0.05, (m, 2)), extra.uniform(-0.1, 0.08, m)]),
+        width=extra.uniform(0.02, 0.15, m),
+        depth=np.full(m, 0.02),
+        score=np.where(np.arange(m) % 3 == 0, 0.0, extra.random(m)),
+    )
+    zero = labels[extra.choice(len(labels), 10, replace=False)].replace(score=np.zeros(10))
+    return Grasps6D.concatenate([grasps, close, zero])
 
 
 #: (scene, camera, dump dtype, views whose prediction is empty)
@@ -153,6 +167,7 @@ def test_precision_matches_graspnetapi(parity, case, view):
 def test_parity_predictions_cover_the_protocol(parity):
     """The parity inputs exercise every rule (else the parity test proves little)."""
     seen = {"wide": 0, "nms_removed": 0, "over_per_object_top": 0, "collision": 0, "empty": 0, "mu_levels": set()}
+    implausible = {"near_camera": 0, "behind_camera": 0, "zero_score": 0}
     ties = 0
     for inputs, gt, _oracle, dtype, _ in parity.values():
         for view, grasps in inputs.items():
@@ -160,6 +175,10 @@ def test_parity_predictions_cover_the_protocol(parity):
                 continue
             ev = evaluate_view(grasps, gt, view, P, stored_dtype=dtype)
             seen["wide"] += int((grasps.width > P.max_width).sum())
+            tip_z = grasps.fingertip_center[:, 2]
+            implausible["near_camera"] += int(((tip_z > 0) & (tip_z < 0.1)).sum())
+            implausible["behind_camera"] += int((tip_z <= 0).sum())
+            implausible["zero_score"] += int((grasps.score == 0).sum())
             seen["nms_removed"] += len(grasps) - len(ev.nms_index)
             counts = np.bincount(ev.nms_object_index, minlength=len(gt.object_ids))
             seen["over_per_object_top"] += int((counts > P.per_object_top).sum())
@@ -169,6 +188,7 @@ def test_parity_predictions_cover_the_protocol(parity):
             ties += len(ev.score) - np.unique(ev.score).size
     assert seen["wide"] and seen["nms_removed"] and seen["over_per_object_top"] and seen["collision"] and seen["empty"]
     assert ties > 0, "evaluated grasps should include exact score ties"
+    assert all(implausible.values()), implausible
     assert {-1.0, 0.2, 0.4} <= seen["mu_levels"]
 
 

@@ -67,6 +67,26 @@ def test_6dof_labels_under_the_graspnet_protocol(tiny_tree, tmp_path):
                                   protocol=GRASPNET_1BILLION_V1, executor=pool)  # fmt: skip
     assert report["results"]["views"] == len(ds.view_ids(0, "kinect"))
     assert report["results"]["AP"] > 0.05
+    assert report["warnings"] == {"count": 0, "first": []}
+
+
+def test_graspnet_protocol_scores_implausible_rows_with_warnings(tiny_tree, tmp_path):
+    """Rows graspnetAPI scores (a fingertip behind the camera) are scored, as failures, and counted."""
+    ds = GraspNetDataset(tiny_tree)
+    pred = tmp_path / "six"
+    with SubmissionWriter(pred, "graspnet-6dof", camera="kinect") as writer:
+        for view in ds.view_ids(0, "kinect"):
+            grasps = Grasps6D.concatenate(list(ds.view_grasps(0, "kinect", view)))
+            behind = grasps[:1].replace(translation=[[0.0, 0.0, -0.3]], score=[2.0])  # ranked first, fails
+            writer.write_view(0, "kinect", view, Grasps6D.concatenate([grasps, behind]))
+    with ThreadPoolExecutor(1) as pool:
+        report = score_submission(tiny_tree, pred, camera="kinect", scenes=[0], split="custom",
+                                  protocol=GRASPNET_1BILLION_V1, executor=pool)  # fmt: skip
+    n_views = len(ds.view_ids(0, "kinect"))
+    assert report["results"]["views"] == n_views
+    assert report["warnings"]["count"] == n_views
+    assert "fingertip depth" in report["warnings"]["first"][0]
+    assert 0.05 < report["results"]["AP"]
 
 
 def test_invalid_submission_is_not_scored(tiny_tree, label_pred, tmp_path):

@@ -704,3 +704,32 @@ def io_npy(array: np.ndarray) -> bytes:
     buf = io.BytesIO()
     np.save(buf, array, allow_pickle=False)
     return buf.getvalue()
+
+
+def test_implausible_6dof_rows_are_warnings_under_graspnet_1billion_and_refusals_elsewhere(ds, tmp_path) -> None:
+    """graspnetAPI scores fingertips under 10 cm from the camera or behind it and absurd widths; so
+    does graspnet-1billion-v1 (as warnings), while the planar track keeps refusing them."""
+    from benchmark.protocol import GRASPNET_1BILLION_V1, GRASPNET_PLANAR_V1
+    from graspnet_planar.conversions import top_down_rotation
+
+    rng = np.random.default_rng(4)
+    with SubmissionWriter(tmp_path / "p", "graspnet-6dof", camera=CAMERA) as w:
+        for scene in SCENES:
+            for view in VIEWS:
+                n = 6
+                z = np.array([0.5, 0.6, 0.05, -0.2, 0.55, 0.5])  # rows 2, 3: near / behind the camera
+                grasps = Grasps6D(
+                    rotation=top_down_rotation(rng.uniform(-1, 1, n)),
+                    translation=np.column_stack([rng.uniform(-0.05, 0.05, (n, 2)), z - 0.02]),
+                    width=np.array([0.05, 0.04, 0.05, 0.05, 0.5, 0.03]),  # row 4: 0.5 m wide
+                    depth=np.full(n, 0.02),
+                    score=np.array([0.9, 0.0, 0.5, 0.4, 0.3, 0.0]),
+                )
+                w.write_view(scene, CAMERA, view, grasps)
+    lenient = run_validate(tmp_path / "p", ds, protocol=GRASPNET_1BILLION_V1)
+    assert list(lenient) == []
+    assert {(p.row, p.warning) for p in lenient.warnings} == {(2, True), (3, True), (4, True)}
+    assert len(lenient.warnings) == 3 * len(SCENES) * len(VIEWS)
+    assert "warning: " in str(lenient.warnings[0])
+    strict = run_validate(tmp_path / "p", ds, protocol=GRASPNET_PLANAR_V1)
+    assert {p.row for p in strict} == {2, 3, 4} and not strict.warnings
