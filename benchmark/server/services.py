@@ -642,7 +642,9 @@ def submission_view(session: Session, config: ServerConfig, sub: Submission, *, 
     ``started_at``, ``finished_at``, ``queue_position`` (1-based among the queued jobs of its
     evaluator version; None unless queued), ``attempts``, ``max_attempts``, ``public_error``,
     ``problems``, ``evaluator_version``, ``scores`` (flat metrics at the configured evaluator
-    version, percent; None while unscored or hidden), ``scores_hidden``, ``phase_retired`` (the
+    version, percent; None while unscored or hidden), ``warnings`` (the report's validation warnings:
+    implausible rows scored as graspnetAPI scores them, ``count`` and ``first``; None while unscored or
+    hidden), ``scores_hidden``, ``phase_retired`` (the
     phase is no longer in the config: still listed, scores shown to the host only); for the host also
     ``host_log`` and ``results`` (every evaluator version's metrics).
     """
@@ -667,6 +669,8 @@ def submission_view(session: Session, config: ServerConfig, sub: Submission, *, 
         "scores_comparable": (None if result is None or phase is None else
                               comparable(phase, result.report.get("scenes"), result.report.get("protocol"))),
         "scores_hidden": not visible, "phase_retired": phase is None,
+        "warnings": (result.report.get("warnings") or {"count": 0, "first": []}) if result is not None and visible
+                    else None,
     }  # fmt: skip
     if viewer is not None and viewer.privileged:
         jobs = session.scalars(select(Job).where(Job.submission_id == sub.id).order_by(Job.id))

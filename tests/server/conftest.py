@@ -280,7 +280,9 @@ def make_submission(tiny_tree: Path, tmp_path_factory: pytest.TempPathFactory):
     grasps per view (they score AP 0); ``labels=True`` writes instead the ``n`` best ground-truth
     6-DoF labels per view as ``graspnet-6dof`` (AP ≈ 37 % under graspnet-1billion-v1 with n = 300),
     their scores shuffled by ``seed`` when it is not 0 (a lower AP); ``drop_views`` leaves out that
-    many view files, ``bad_rows`` gives that many rows a NaN (both make validation fail).
+    many view files, ``bad_rows`` gives that many rows a NaN (both make validation fail);
+    ``behind_camera`` adds that many 6-DoF rows per view (``labels=True``) whose fingertips lie behind
+    the camera (graspnet-1billion-v1 scores them, with a warning each).
     """
     from benchmark.submission import SubmissionWriter
     from graspnet_planar.grasps import Grasps6D, PlanarGrasps
@@ -301,6 +303,7 @@ def make_submission(tiny_tree: Path, tmp_path_factory: pytest.TempPathFactory):
         as_zip: bool = True,
         meta: dict[str, Any] | None = None,
         labels: bool = False,
+        behind_camera: int = 0,
     ) -> Path:
         rng = np.random.default_rng(seed)
         out = tmp_path_factory.mktemp("submission") / (f"pred{next(counter)}" + (".zip" if as_zip else ""))
@@ -314,6 +317,10 @@ def make_submission(tiny_tree: Path, tmp_path_factory: pytest.TempPathFactory):
                     g = g[np.argsort(-g.score, kind="stable")[:n]]
                     if seed:
                         g = g.replace(score=rng.uniform(0.0, 1.0, len(g)))
+                    if behind_camera:
+                        behind = g[:1][np.zeros(behind_camera, dtype=int)]
+                        behind = behind.replace(translation=behind.translation * [1.0, 1.0, -1.0])
+                        g = Grasps6D.concatenate([g, behind])
                     writer.write_view(scene, camera, view, g)
             return out
         with SubmissionWriter(out, "planar-v1", camera=camera, meta=extra) as writer:

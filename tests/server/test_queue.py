@@ -22,6 +22,7 @@ from sqlalchemy import func, select
 from benchmark.server import services
 from benchmark.server.db import Job, Result, Submission, Worker, utcnow
 from benchmark.server.worker import run_worker
+from graspnet_planar.sources.graspnet import GraspNetDataset
 
 from .conftest import phase
 
@@ -291,6 +292,21 @@ def test_worker_scores_and_reports_problems(sqlite_world, make_submission, tmp_p
     assert sub.status == "failed" and job.attempts == 3
     assert sub.public_error == "the scorer failed (attempt 3 of 3); the host has been told"
     assert job.host_log.count("Traceback") == 3 and "no-such-tree" in job.host_log
+
+
+def test_implausible_rows_are_scored_with_warnings_shown_to_the_participant(sqlite_world, make_submission):
+    """graspnet-1billion-v1 (the default phase's protocol) scores rows graspnetAPI scores; the
+    submission's status says how many were implausible."""
+    b = sqlite_world
+    public_id = accept(b, make_submission(scenes=(0,), n=20, labels=True, behind_camera=2))
+    assert run_worker(b.config, worker_id="w1", until_empty=True, poll_s=0.1) == 1
+    done = sub_of(b, public_id)
+    assert done.status == "finished"
+    with b.sessions() as s:
+        view = services.submission_view(s, b.config, done, viewer=None)
+    views = len(GraspNetDataset(b.config.ground_truth).view_ids(0, "realsense"))
+    assert view["warnings"]["count"] == 2 * views
+    assert "fingertip depth" in view["warnings"]["first"][0] and view["scores"]["all/AP"] > 0
 
 
 def start_worker(config_path: Path, name: str, log: Path, *extra: str) -> subprocess.Popen[bytes]:
