@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 EXTRAS := scoring,synth,shards,dask,server,zoo,dev
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint system-deps test-deps oracle clean
+.PHONY: demo test lint typecheck system-deps test-deps oracle clean
 
 # graspnetAPI 1.2.11, the reference tool the parity tests compare against, in its own venv
 # (never in .venv: it needs pins the product must not carry). ~50 s and 1.3 GB on 2 cores.
@@ -20,12 +20,18 @@ demo: system-deps $(STAMP)
 # The server tests start their own PostgreSQL (initdb + pg_ctl) and drive Debian's Chromium.
 CHROMIUM ?= /usr/bin/chromium
 
+# ruff and mypy first (settings in pyproject.toml): a lint or type error fails the run before pytest.
 test: system-deps test-deps $(STAMP) $(ORACLE_STAMP)
+	$(BIN)/ruff check graspnet_planar benchmark model_zoo tests benchmarks
+	$(BIN)/mypy graspnet_planar benchmark model_zoo
 	GRASPNET_PLANAR_ORACLE=$(CURDIR)/$(ORACLE_VENV)/bin/python GRASPNET_PLANAR_CHROMIUM=$(CHROMIUM) \
 	  $(BIN)/python -m pytest
 
 lint: $(STAMP)
 	$(BIN)/ruff check graspnet_planar benchmark model_zoo tests benchmarks
+
+typecheck: $(STAMP)
+	$(BIN)/mypy graspnet_planar benchmark model_zoo
 
 # open3d needs Debian's libusb-1.0-0 at import time.
 system-deps:

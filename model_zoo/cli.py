@@ -9,6 +9,8 @@ from pathlib import Path
 
 import click
 
+from graspnet_planar.sources.graspnet import CAMERAS
+
 __all__ = ["zoo"]
 
 zoo = click.Group(
@@ -93,7 +95,7 @@ def train_command(config_spec: str, overrides: tuple[str, ...], shards: Path | N
 @click.option("--shards", required=True, type=click.Path(exists=True, file_okay=False, path_type=Path),
               help="Shard folder with the views to predict.")  # fmt: skip
 @click.option("--out", required=True, type=click.Path(path_type=Path), help="Submission folder or .zip to write.")
-@click.option("--camera", type=click.Choice(["realsense", "kinect"]), default=None,
+@click.option("--camera", type=click.Choice(CAMERAS), default=None,
               help="Needed when the shards hold both cameras.")  # fmt: skip
 @click.option("--scenes", default=None, help="Scene ids, e.g. 100-129 (default: every scene in the shards).")
 @click.option("--collision-filter/--no-collision-filter", "collision_filter", default=None,

@@ -123,8 +123,11 @@ def collision_ious(
     half_width = six.width / 2.0
     half_height = height / 2.0
     tip = np.asarray(six.depth, dtype=np.float64)  # fingertips at x = depth
+    # graspnet-baseline's detector: regions of GripperSpec's parts, but each grasp's own finger size,
+    # its own approach length and its own strict/non-strict borders, so GripperSpec.boxes() (one
+    # height, the spec's sweep) does not describe it; the lengths still come from the spec
     finger_back = -np.full(n, spec.finger_base)  # fingers from x = -finger_base to the tips
-    palm_back = finger_back - spec.palm_thickness
+    palm_back = np.full(n, spec.palm_back)
     sweep_back = palm_back - approach
     finger_length = tip - finger_back
 

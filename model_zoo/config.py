@@ -27,6 +27,7 @@ from typing import Any
 from graspnet_planar.config import config_hash
 from graspnet_planar.errors import ConfigError
 from graspnet_planar.ranges import parse_id_ranges
+from graspnet_planar.sources.graspnet import CAMERAS
 from graspnet_planar.tomlconfig import coerce_value, key_hint, parse_override, read_toml
 
 __all__ = [
@@ -325,7 +326,7 @@ def _check(cfg: ZooConfig) -> None:
         problems.append("data.scale must be in (0, 4]")
     if not 0 <= d.flip_prob <= 1 or not 0 <= d.rotate_prob <= 1 or not 0 <= d.rotate_deg <= 180:
         problems.append("data.flip_prob and data.rotate_prob must be in [0, 1], data.rotate_deg in [0, 180]")
-    if not d.cameras or any(c not in ("realsense", "kinect") for c in d.cameras):
+    if not d.cameras or any(c not in CAMERAS for c in d.cameras):
         problems.append(f"data.cameras must list realsense and/or kinect, got {list(d.cameras)}")
     if d.cache and (d.flip_prob > 0 or d.rotate_prob > 0 or d.num_workers > 0):
         problems.append(

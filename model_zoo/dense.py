@@ -41,7 +41,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from graspnet_planar.errors import ConfigError, GraspArrayError
-from graspnet_planar.gripper import GripperSpec
+from graspnet_planar.gripper import GRASPNETAPI_GRASP_DEPTH, GripperSpec
 from model_zoo.api import Batch, ViewMeta
 
 __all__ = [
@@ -106,7 +106,7 @@ class DenseSpec:
     quality: Literal["score", "binary"] = "score"
     quality_floor: float = 0.1
     depth_mode: Literal["offset", "center"] = "offset"
-    center_offset: float = 0.02
+    center_offset: float = GRASPNETAPI_GRASP_DEPTH
     peak_min_distance: int = 5
     peak_threshold: float | None = None
     max_detections: int = 200

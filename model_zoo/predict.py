@@ -117,7 +117,7 @@ def sanitize_rows(
 
     rows = np.asarray(rows, dtype=np.float64).reshape(-1, 7)
     reasons: dict[str, npt.NDArray[np.bool_]] = {}
-    finite = np.isfinite(rows).all(axis=1)
+    finite = np.asarray(np.isfinite(rows).all(axis=1), dtype=bool)
     reasons["non-finite"] = ~finite
     safe = np.where(finite[:, None], rows, 0.0)
     u, v, d, w, h = safe[:, :5].T

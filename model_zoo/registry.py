@@ -145,7 +145,7 @@ def build_model(config: ZooConfig | ModelConfig | Mapping[str, Any]) -> torch.nn
         if not isinstance(name, str):
             raise ConfigError(f"model config needs a 'name', got {dict(model_cfg)!r}")
     else:
-        name, options = model_cfg.name, dict(model_cfg.options)
+        name, options = model_cfg.name, dict(model_cfg.options)  # type: ignore[union-attr]  # a ModelConfig
     builder = get_builder(name)
     try:
         model = builder(**options)

@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 from graspnet_planar.errors import ConfigError, NonFiniteError, SourceDataError
 from graspnet_planar.fileio import write_text_atomic
@@ -162,7 +162,7 @@ class TrainResult:
     seconds: float = 0.0
 
 
-class _CachedViews:
+class _CachedViews(Sequence[Any]):
     """A dataset whose items are computed once (``data.cache``; only for un-augmented views)."""
 
     def __init__(self, dataset: Any) -> None:
@@ -172,7 +172,7 @@ class _CachedViews:
     def __len__(self) -> int:
         return len(self.dataset)
 
-    def __getitem__(self, index: int) -> Any:
+    def __getitem__(self, index: int) -> Any:  # type: ignore[override]  # int indices only, as a Dataset
         if index not in self.items:
             self.items[index] = self.dataset[index]
         return self.items[index]
@@ -188,7 +188,7 @@ def _resume_key(config: ZooConfig) -> str:
 def _rng_state() -> dict[str, Any]:
     import torch
 
-    state = {"torch": torch.get_rng_state()}
+    state: dict[str, Any] = {"torch": torch.get_rng_state()}
     if torch.cuda.is_available():
         state["torch_cuda"] = torch.cuda.get_rng_state_all()
     return state
@@ -258,7 +258,11 @@ def make_dataset(
         cameras=list(d.cameras if cameras is None else cameras),
         scale=d.scale,
         augment=augment,
-        depth_filter=DepthFilter(fill=d.depth_fill, sigma_space=d.depth_sigma_space, sigma_range=d.depth_sigma_range),
+        depth_filter=DepthFilter(
+            fill=cast(Literal["nearest", "farthest"], d.depth_fill),  # checked by the config loader
+            sigma_space=d.depth_sigma_space,
+            sigma_range=d.depth_sigma_range,
+        ),
         seed=config.train.seed if train else None,
     )
 
@@ -368,15 +372,15 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / CONFIG_NAME, config.to_toml())
     metrics_path = out / METRICS_NAME
-    kept = []
+    kept: list[str] = []
     if metrics_path.exists():  # a resumed run: drop what came after its checkpoint
-        for line in metrics_path.read_text(encoding="utf-8").splitlines():
+        for text in metrics_path.read_text(encoding="utf-8").splitlines():
             try:
-                if json.loads(line).get("step", 0) <= step:
-                    kept.append(line)
+                if json.loads(text).get("step", 0) <= step:
+                    kept.append(text)
             except json.JSONDecodeError:
                 continue
-    write_text_atomic(metrics_path, "".join(f"{line}\n" for line in kept))
+    write_text_atomic(metrics_path, "".join(f"{text}\n" for text in kept))
 
     end = min(t_cfg.max_iters, stop_after) if stop_after is not None else t_cfg.max_iters
     per_epoch = EpochBatchSampler.batches_per_epoch(len(dataset), t_cfg.batch_size)

@@ -31,6 +31,7 @@ from torch import nn
 from torchvision.ops import batched_nms
 
 from graspnet_planar.errors import ConfigError
+from graspnet_planar.gripper import GRASPNETAPI_GRASP_DEPTH
 from model_zoo.api import Batch
 from model_zoo.dgcan.anchors import decode_boxes, encode_boxes
 from model_zoo.dgcan.backbone import stage_channels
@@ -105,7 +106,7 @@ class Chu(nn.Module):
         score_threshold: float = 0.05,
         nms_iou: float = 0.3,
         max_detections: int = 100,
-        center_offset: float = 0.02,
+        center_offset: float = GRASPNETAPI_GRASP_DEPTH,
         size_divisor: int = 32,
         options: dict | None = None,
     ) -> None:
@@ -251,7 +252,7 @@ def chu(
     score_threshold: float = 0.05,
     nms_iou: float = 0.3,
     max_detections: int = 100,
-    center_offset: float = 0.02,
+    center_offset: float = GRASPNETAPI_GRASP_DEPTH,
     size_divisor: int = 32,
 ) -> Chu:
     """Build the Chu et al. baseline (defaults: the original's recipe where it applies).

@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from graspnet_planar.errors import ConfigError
+from graspnet_planar.gripper import GRASPNETAPI_GRASP_DEPTH
 from model_zoo.dense import DenseGraspNet, DenseSpec
 
 __all__ = ["GGCNN2", "ggcnn2"]
@@ -62,7 +63,7 @@ def ggcnn2(
     *,
     input: Literal["d", "rgb", "rgbd"] = "d",
     depth_mode: Literal["offset", "center"] = "offset",
-    center_offset: float = 0.02,
+    center_offset: float = GRASPNETAPI_GRASP_DEPTH,
     length_fraction: float = 1.0 / 3.0,
     width_scale: float = 300.0,
     offset_scale: float = 0.05,

@@ -18,6 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from graspnet_planar.errors import ConfigError
+from graspnet_planar.gripper import GRASPNETAPI_GRASP_DEPTH
 from model_zoo.dense import DenseGraspNet, DenseSpec
 
 __all__ = ["GRConvNet", "grconvnet"]
@@ -83,7 +84,7 @@ def grconvnet(
     channel_size: int = 32,
     dropout: float = 0.1,
     depth_mode: Literal["offset", "center"] = "offset",
-    center_offset: float = 0.02,
+    center_offset: float = GRASPNETAPI_GRASP_DEPTH,
     length_fraction: float = 1.0 / 3.0,
     width_scale: float = 300.0,
     offset_scale: float = 0.05,

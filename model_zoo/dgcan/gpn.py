@@ -186,7 +186,8 @@ class GPNHead(nn.Module):
         self.reg = nn.Conv2d(in_channels, 4 * num_anchors, 1)
         for layer in (self.conv, self.cls, self.reg):
             nn.init.normal_(layer.weight, std=0.01)
-            nn.init.zeros_(layer.bias)
+            if layer.bias is not None:  # built with bias=True above
+                nn.init.zeros_(layer.bias)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, C, H, W) → logits (B, H·W·A) and deltas (B, H·W·A, 4), ordered (row, column, anchor)."""
@@ -305,7 +306,7 @@ class GraspProposalNetwork(nn.Module):
             ``gpn_cls`` and ``gpn_reg`` (weighted) when ground truth was given, else empty.
         """
         logits, deltas = self.head(features)
-        anchors = self.anchors(features.shape[-2:], features.device)
+        anchors = self.anchors((int(features.shape[-2]), int(features.shape[-1])), features.device)
         losses: dict[str, torch.Tensor] = {}
         if gt_boxes is not None:
             losses = self.loss(logits, deltas, anchors, image_size, gt_boxes, gt_scores)

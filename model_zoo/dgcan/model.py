@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from graspnet_planar.errors import ConfigError
+from graspnet_planar.gripper import GRASPNETAPI_GRASP_DEPTH
 from model_zoo.api import Batch
 from model_zoo.dgcan.backbone import stage_channels
 from model_zoo.dgcan.fusion import RGBDBackbone, build_rgbd_backbone
@@ -163,7 +164,7 @@ def dgcan(
     depth_mode: str = "regression",
     depth_bins: int = 40,
     depth_bin_range: Sequence[float] = (0.3, 0.7),
-    center_offset: float = 0.02,
+    center_offset: float = GRASPNETAPI_GRASP_DEPTH,
     grasp_target_stds: Sequence[float] = (0.1, 0.1, 0.01, 0.2, 0.2, 1.0, 1.0),
     anchor_sizes: Sequence[float] = (32, 64, 128, 256),
     anchor_ratios: Sequence[float] = (0.5, 1.0, 2.0),

@@ -185,9 +185,10 @@ class GRoINet(nn.Module):
             nn.init.normal_(layer.weight, std=0.001)
         if self.depth is not None:
             nn.init.normal_(self.depth.weight, std=0.01)
-        for layer in (self.cls, self.score, self.grasp, self.depth):
-            if layer is not None:
-                nn.init.zeros_(layer.bias)
+        layers: tuple[nn.Linear | None, ...] = (self.cls, self.score, self.grasp, self.depth)
+        for part in layers:
+            if part is not None:
+                nn.init.zeros_(part.bias)
         self.pooled_size, self.stride = int(pooled_size), int(stride)
         self.pos_iou, self.neg_iou = float(pos_iou), float(neg_iou)
         self.samples, self.pos_fraction = int(samples), float(pos_fraction)

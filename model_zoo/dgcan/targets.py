@@ -29,6 +29,7 @@ from collections.abc import Sequence
 import torch
 
 from graspnet_planar.errors import ConfigError
+from graspnet_planar.gripper import GRASPNETAPI_GRASP_DEPTH
 from model_zoo.dgcan.anchors import BBOX_CLAMP
 
 __all__ = ["DEPTH_MODES", "GraspCoder", "sample_depth"]
@@ -82,7 +83,7 @@ class GraspCoder:
         stds: Sequence[float] = (0.1, 0.1, 0.01, 0.2, 0.2, 1.0, 1.0),
         bins: int = 40,
         bin_range: Sequence[float] = (0.3, 0.7),
-        center_offset: float = 0.02,
+        center_offset: float = GRASPNETAPI_GRASP_DEPTH,
     ) -> None:
         if depth_mode not in DEPTH_MODES:
             raise ConfigError(f"depth_mode must be one of {', '.join(DEPTH_MODES)}, got {depth_mode!r}")
