@@ -17,13 +17,31 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
+from graspnet_planar.camera import CameraIntrinsics
+
 if TYPE_CHECKING:  # torch is an optional extra: import it only where a model runs
     import torch
 
-__all__ = ["GRASP_COLUMNS", "IMAGENET_MEAN", "IMAGENET_STD", "Batch", "GraspModel", "ViewMeta"]
+__all__ = [
+    "COL_D",
+    "COL_H",
+    "COL_SCORE",
+    "COL_THETA",
+    "COL_U",
+    "COL_V",
+    "COL_W",
+    "GRASP_COLUMNS",
+    "IMAGENET_MEAN",
+    "IMAGENET_STD",
+    "Batch",
+    "GraspModel",
+    "ViewMeta",
+]
 
 #: Columns of every grasp tensor a dataset yields and a model predicts.
 GRASP_COLUMNS = ("u", "v", "d", "w", "h", "theta", "score")
+#: The index of each column (``rows[:, COL_SCORE]``): the one place the zoo's code learns the layout.
+COL_U, COL_V, COL_D, COL_W, COL_H, COL_THETA, COL_SCORE = (GRASP_COLUMNS.index(c) for c in GRASP_COLUMNS)
 
 #: RGB normalisation of the ImageNet-trained torchvision backbones (applied by the dataset).
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
@@ -42,8 +60,8 @@ class ViewMeta:
     camera: str
     view: int
     scale: float
-    #: (fx, fy, cx, cy, width, height) of the original image
-    intrinsics: tuple[float, float, float, float, int, int]
+    #: the original image's camera (its size, focal lengths and depth scale)
+    intrinsics: CameraIntrinsics
     #: whatever else a dataset wants to carry (shard path, flips applied, ...)
     extra: dict[str, Any] = field(default_factory=dict)
 

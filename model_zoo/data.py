@@ -312,7 +312,7 @@ class ShardDataset(torch.utils.data.Dataset):
             camera=key.camera,
             view=key.view,
             scale=float(scale),
-            intrinsics=(float(k.fx), float(k.fy), float(k.cx), float(k.cy), int(k.width), int(k.height)),
+            intrinsics=k,
             extra=extra,
         )
         return ViewSample(normalize_rgb(rgb.clamp_(0.0, 255.0)), depth, depth_raw, grasps.contiguous(), meta)

@@ -42,7 +42,7 @@ from torch import nn
 
 from graspnet_planar.errors import ConfigError, GraspArrayError
 from graspnet_planar.gripper import GRASPNETAPI_GRASP_DEPTH, GripperSpec
-from model_zoo.api import Batch, ViewMeta
+from model_zoo.api import COL_D, COL_H, COL_SCORE, COL_THETA, COL_U, COL_V, COL_W, Batch, ViewMeta
 
 __all__ = [
     "DENSE_MAPS",
@@ -180,21 +180,22 @@ def draw_dense_targets(
     covered = torch.zeros(height, width, dtype=torch.bool, device=device)
     g = grasps.to(device=device, dtype=torch.float32)
     if g.shape[0]:
-        u, v = g[:, 0], g[:, 1]
+        u, v = g[:, COL_U], g[:, COL_V]
         inside = (u > -0.5) & (u < width - 0.5) & (v > -0.5) & (v < height - 0.5)
         g = g[inside]
     if g.shape[0] == 0:
         return maps, covered
-    quality = g[:, 6].clamp(min=spec.quality_floor, max=1.0) if spec.quality == "score" else torch.ones_like(g[:, 6])
+    score = g[:, COL_SCORE]
+    quality = score.clamp(min=spec.quality_floor, max=1.0) if spec.quality == "score" else torch.ones_like(score)
     order = torch.argsort(quality, stable=True)  # rank r = r-th lowest quality: the highest rank wins
     g, quality = g[order], quality[order]
     n = g.shape[0]
-    cos_t, sin_t = torch.cos(g[:, 5]), torch.sin(g[:, 5])
-    half_len = g[:, 3] * (spec.length_fraction / 2.0)
-    half_jaw = g[:, 4] / 2.0
+    cos_t, sin_t = torch.cos(g[:, COL_THETA]), torch.sin(g[:, COL_THETA])
+    half_len = g[:, COL_W] * (spec.length_fraction / 2.0)
+    half_jaw = g[:, COL_H] / 2.0
     extent_u = (half_len * cos_t.abs() + half_jaw * sin_t.abs()).ceil()
     extent_v = (half_len * sin_t.abs() + half_jaw * cos_t.abs()).ceil()
-    cu, cv = g[:, 0].round(), g[:, 1].round()
+    cu, cv = g[:, COL_U].round(), g[:, COL_V].round()
     ku = int(extent_u.max().item()) + 1
     kv = int(extent_v.max().item()) + 1
     off_u = torch.arange(-ku, ku + 1, device=device, dtype=torch.float32)
@@ -220,10 +221,10 @@ def draw_dense_targets(
     best = g[owner]
     maps_flat = maps.view(len(DENSE_MAPS), -1)
     maps_flat[0, pix] = quality[owner]
-    maps_flat[1, pix] = torch.cos(2.0 * best[:, 5])
-    maps_flat[2, pix] = torch.sin(2.0 * best[:, 5])
-    maps_flat[3, pix] = (best[:, 3] / (spec.width_scale * float(scale))).clamp(0.0, 1.0)
-    maps_flat[4, pix] = (best[:, 2] - d2.reshape(-1)[pix].float()) / spec.offset_scale
+    maps_flat[1, pix] = torch.cos(2.0 * best[:, COL_THETA])
+    maps_flat[2, pix] = torch.sin(2.0 * best[:, COL_THETA])
+    maps_flat[3, pix] = (best[:, COL_W] / (spec.width_scale * float(scale))).clamp(0.0, 1.0)
+    maps_flat[4, pix] = (best[:, COL_D] - d2.reshape(-1)[pix].float()) / spec.offset_scale
     covered.view(-1)[pix] = True
     return maps, covered
 
@@ -416,7 +417,7 @@ def decode_peaks(
     theta = 0.5 * torch.atan2(at[2], at[1])
     theta = torch.remainder(theta + math.pi / 2, math.pi) - math.pi / 2
     w = at[3].clamp(min=0.0) * spec.width_scale * float(meta.scale)
-    fx = float(meta.intrinsics[0])
+    fx = float(meta.intrinsics.fx)
     h = spec_gripper.finger_height * fx * float(meta.scale) / d.clamp(min=1e-6)
     out = torch.stack([cols.float(), rows.float(), d, w, h, theta, at[0]], dim=1)
     return out[d > 0]

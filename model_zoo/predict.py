@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from graspnet_planar.errors import ConfigError, SourceDataError, SubmissionError
+from model_zoo.api import COL_SCORE
 from model_zoo.checkpoint import load_checkpoint, load_state_dict_checked
 
 if TYPE_CHECKING:
@@ -189,7 +190,6 @@ def predict_shards(
     from tqdm import tqdm
 
     from benchmark.submission import ROW_CAP, Submission, SubmissionWriter, validate
-    from graspnet_planar.camera import CameraIntrinsics
     from graspnet_planar.grasps import PlanarGrasps
     from model_zoo.data import collate_views
     from model_zoo.train import make_dataset, resolve_device
@@ -235,8 +235,7 @@ def predict_shards(
                 predictions = model.predict(batch.to(dev))
                 forward_s += time.perf_counter() - t_fwd
                 for rows, view_meta in zip(predictions, batch.meta, strict=True):
-                    fx, fy, cx, cy, width, height = view_meta.intrinsics
-                    k = CameraIntrinsics(fx, fy, cx, cy, int(width), int(height), name=camera)
+                    k = view_meta.intrinsics
                     rows = to_original_pixels(rows.detach().float().cpu().numpy(), view_meta)
                     rows, why = sanitize_rows(rows, k)
                     for reason, count in why.items():
@@ -253,7 +252,7 @@ def predict_shards(
                         )  # fmt: skip
                         collisions += int((~free).sum())
                         rows = rows[free]
-                    order = np.argsort(-rows[:, 6], kind="stable")[:cap]
+                    order = np.argsort(-rows[:, COL_SCORE], kind="stable")[:cap]
                     rows = rows[order]
                     u, v, d, w, h, theta, score = rows.T
                     grasps = PlanarGrasps(u=u, v=v, d=d, w=w, h=h, theta=theta, score=score)

@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from graspnet_planar.errors import ConfigError, GraspArrayError, SourceDataError
-from model_zoo.api import IMAGENET_MEAN, IMAGENET_STD
+from model_zoo.api import COL_THETA, COL_U, COL_V, IMAGENET_MEAN, IMAGENET_STD
 
 __all__ = [
     "AugmentParams",
@@ -53,8 +53,6 @@ __all__ = [
     "rotate_image",
 ]
 
-#: Columns of the grasp rows (``model_zoo.api.GRASP_COLUMNS``) these transforms change.
-_U, _V, _THETA = 0, 1, 5
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -390,8 +388,8 @@ def flip_grasps(grasps: torch.Tensor, width: int) -> torch.Tensor:
     """Grasp labels of a left–right mirrored image ``width`` pixels wide: ``u → W − 1 − u``, ``θ → −θ``."""
     _check_grasps(grasps)
     out = grasps.clone()
-    out[:, _U] = (width - 1) - grasps[:, _U]
-    out[:, _THETA] = canonical_angle(-grasps[:, _THETA])
+    out[:, COL_U] = (width - 1) - grasps[:, COL_U]
+    out[:, COL_THETA] = canonical_angle(-grasps[:, COL_THETA])
     return out
 
 
@@ -455,13 +453,14 @@ def rotate_grasps(
     _check_grasps(grasps)
     cu, cv = (width - 1) / 2.0, (height - 1) / 2.0
     c, s = math.cos(angle), math.sin(angle)
-    du, dv = grasps[:, _U] - cu, grasps[:, _V] - cv
+    du, dv = grasps[:, COL_U] - cu, grasps[:, COL_V] - cv
     out = grasps.clone()
-    out[:, _U] = c * du - s * dv + cu
-    out[:, _V] = s * du + c * dv + cv
-    out[:, _THETA] = canonical_angle(grasps[:, _THETA] + angle)
+    out[:, COL_U] = c * du - s * dv + cu
+    out[:, COL_V] = s * du + c * dv + cv
+    out[:, COL_THETA] = canonical_angle(grasps[:, COL_THETA] + angle)
     if drop_outside:
-        inside = (out[:, _U] >= -0.5) & (out[:, _U] < width - 0.5) & (out[:, _V] >= -0.5) & (out[:, _V] < height - 0.5)
+        u, v = out[:, COL_U], out[:, COL_V]
+        inside = (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)
         out = out[inside]
     return out
 

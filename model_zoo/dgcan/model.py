@@ -28,7 +28,7 @@ from torch import nn
 
 from graspnet_planar.errors import ConfigError
 from graspnet_planar.gripper import GRASPNETAPI_GRASP_DEPTH
-from model_zoo.api import Batch
+from model_zoo.api import COL_SCORE, Batch
 from model_zoo.dgcan.backbone import stage_channels
 from model_zoo.dgcan.fusion import RGBDBackbone, build_rgbd_backbone
 from model_zoo.dgcan.gpn import GraspProposalNetwork
@@ -115,7 +115,7 @@ class DGCAN(nn.Module):
         feats = self.features(batch)
         grasps = [g.float() for g in batch.grasps]  # labels stay float32 under autocast
         hulls = [grasp_hbb(rects_from_grasps(g)) for g in grasps]
-        scores = [g[:, 6] for g in grasps]
+        scores = [g[:, COL_SCORE] for g in grasps]
         proposals, losses = self.gpn(feats, image_size, hulls, scores)
         losses.update(self.roi_head.loss(feats, proposals, grasps, batch.depth[:, 0]))
         total = torch.stack([v for v in losses.values()]).sum()

@@ -35,6 +35,7 @@ from torch import nn
 from torchvision.ops import roi_align
 
 from graspnet_planar.errors import ConfigError
+from model_zoo.api import COL_D, COL_SCORE, COL_U, COL_V
 from model_zoo.dgcan.gpn import REG_NORMALIZERS, assign, sample
 from model_zoo.dgcan.targets import GraspCoder, sample_depth
 from model_zoo.ops import grasp_hbb, rects_from_grasps, rotated_nms
@@ -223,7 +224,7 @@ class GRoINet(nn.Module):
         for b, gt in enumerate(grasps):
             hull = grasp_hbb(rects_from_grasps(gt))
             candidates = torch.cat([proposals[b].detach(), hull.to(proposals[b].dtype)])
-            a = assign(candidates, hull, gt[:, 6], pos_iou=self.pos_iou, neg_iou=self.neg_iou, score_aware=True)
+            a = assign(candidates, hull, gt[:, COL_SCORE], pos_iou=self.pos_iou, neg_iou=self.neg_iou, score_aware=True)
             pos, neg = sample(a.label, self.samples, self.pos_fraction)
             boxes = candidates[torch.cat([pos, neg])]
             rois.append(boxes)
@@ -239,7 +240,7 @@ class GRoINet(nn.Module):
             g_t.append(t)
             if dc is not None:
                 d_t.append(dc)
-            s_t.append(matched[:, 6])
+            s_t.append(matched[:, COL_SCORE])
         return RoITargets(
             rois=rois,
             labels=torch.cat(labels),
@@ -317,10 +318,15 @@ class GRoINet(nn.Module):
                 depth_map=depth[b].float(),
             )
             score = out["score"][keep]
-            good = torch.isfinite(grasp).all(dim=1) & torch.isfinite(score) & (grasp[:, 2] > 0)
-            good &= (grasp[:, 0] >= -0.5) & (grasp[:, 0] <= w - 0.5) & (grasp[:, 1] >= -0.5) & (grasp[:, 1] <= h - 0.5)
+            good = torch.isfinite(grasp).all(dim=1) & torch.isfinite(score) & (grasp[:, COL_D] > 0)
+            good &= (
+                (grasp[:, COL_U] >= -0.5)
+                & (grasp[:, COL_U] <= w - 0.5)
+                & (grasp[:, COL_V] >= -0.5)
+                & (grasp[:, COL_V] <= h - 0.5)
+            )
             if self.coder.depth_mode == "regression" and self.max_depth_offset is not None:
-                good &= (grasp[:, 2] - ref).abs() < self.max_depth_offset
+                good &= (grasp[:, COL_D] - ref).abs() < self.max_depth_offset
             grasp, score = grasp[good], score[good]
             if self.nms_iou is not None:
                 kept = rotated_nms(grasp[:, [0, 1, 3, 4, 5]], score, self.nms_iou)

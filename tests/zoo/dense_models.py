@@ -8,6 +8,7 @@ from collections.abc import Iterator
 
 import torch
 
+from graspnet_planar.camera import CameraIntrinsics
 from model_zoo.api import Batch, ViewMeta
 from model_zoo.data import ShardDataset, collate_views
 
@@ -24,9 +25,7 @@ def synthetic_batch(height: int = 45, width: int = 78, batch: int = 2) -> Batch:
         torch.zeros(0, 7),
     ][:batch]
     meta = [
-        ViewMeta(
-            scene=0, camera="realsense", view=i, scale=0.125, intrinsics=(927.17, 927.37, 651.32, 349.62, 1280, 720)
-        )
+        ViewMeta(scene=0, camera="realsense", view=i, scale=0.125, intrinsics=CameraIntrinsics.preset("realsense"))
         for i in range(batch)
     ]
     return Batch(rgb=torch.randn(batch, 3, height, width, generator=gen), depth=depth, depth_raw=raw, grasps=grasps,

@@ -6,6 +6,7 @@ import math
 
 import torch
 
+from graspnet_planar.camera import CameraIntrinsics
 from model_zoo.api import Batch, ViewMeta
 
 
@@ -46,7 +47,7 @@ def grasp_batch(
             depth[b, 0, inside] -= 0.03
         d = depth[b, 0, v.round().long(), u.round().long()] + 0.01
         rows.append(torch.stack([u, v, d, w, h, theta, score], dim=1))
-    intrinsics = (900.0, 900.0, width / 2, height / 2, width, height)
+    intrinsics = CameraIntrinsics(900.0, 900.0, width / 2, height / 2, width, height)
     meta = [ViewMeta(0, "realsense", b, 1.0, intrinsics) for b in range(batch_size)]
     return Batch(rgb=rgb, depth=depth, depth_raw=depth.clone(), grasps=rows, meta=meta)
 

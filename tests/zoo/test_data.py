@@ -69,7 +69,7 @@ def test_a_sample_is_the_shard_view_resized(tiny_shards):
     meta = sample.meta
     assert (meta.scene, meta.camera, meta.view, meta.scale) == (key.scene, key.camera, key.view, SCALE)
     k = view.intrinsics
-    assert meta.intrinsics == (k.fx, k.fy, k.cx, k.cy, k.width, k.height)
+    assert meta.intrinsics == k
     # labels: the force-closure grasps, (u, v, w, h) scaled, (d, θ, score) as stored
     g = view.grasps.fields()
     keep = g["friction_coefficient"] > 0

@@ -10,13 +10,16 @@ import pytest
 import torch
 from scipy.ndimage import gaussian_filter
 
+from graspnet_planar.camera import CameraIntrinsics
 from graspnet_planar.errors import ConfigError, GraspArrayError
 from graspnet_planar.gripper import GripperSpec
 from model_zoo.api import ViewMeta
 from model_zoo.dense import DenseSpec, decode_peaks, dense_losses, draw_dense_targets, find_peaks, gaussian_blur
 
 SPEC = DenseSpec()
-META = ViewMeta(scene=0, camera="realsense", view=0, scale=0.5, intrinsics=(900.0, 900.0, 640.0, 360.0, 1280, 720))
+META = ViewMeta(
+    scene=0, camera="realsense", view=0, scale=0.5, intrinsics=CameraIntrinsics(900.0, 900.0, 640.0, 360.0, 1280, 720)
+)
 
 
 def slow_targets(grasps: np.ndarray, depth: np.ndarray, spec: DenseSpec, scale: float) -> tuple[np.ndarray, np.ndarray]:
@@ -220,7 +223,7 @@ def test_width_round_trip_in_original_pixels(scale):
     original image by to_original_pixels: 150 px again; the angle, depth and centre too."""
     from model_zoo.predict import to_original_pixels
 
-    intrinsics = (927.17, 927.37, 651.32, 349.62, 1280, 720)
+    intrinsics = CameraIntrinsics.preset("realsense")
     meta = ViewMeta(scene=0, camera="realsense", view=0, scale=scale, intrinsics=intrinsics)
     original = np.array([[640.0, 360.0, 0.52, 150.0, 40.0, 0.3, 0.8]])
     batch_rows = original.copy()
