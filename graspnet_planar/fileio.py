@@ -1,13 +1,71 @@
-"""Small file helpers shared by the packages (the one home for "write a text file atomically")."""
+"""Small file helpers shared by the packages: the one home for "write a file atomically"."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
+from typing import IO
 
 from graspnet_planar.errors import OutputError
 
-__all__ = ["write_text_atomic"]
+__all__ = ["AtomicFile", "fsync_dir", "write_text_atomic"]
+
+
+def fsync_dir(path: Path) -> None:
+    """Make a rename in ``path`` durable (no-op where directories cannot be opened, i.e. Windows)."""
+    if os.name == "nt":
+        return
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+class AtomicFile:
+    """A binary file written to ``<name>.tmp`` and renamed into place by :meth:`commit`.
+
+    Readers see no file or the whole file, never a part (the MCAP writers of shards and Foxglove
+    files write through it); :meth:`discard` removes the temporary file and leaves ``path`` untouched.
+
+    Raises
+    ------
+    OutputError
+        The temporary file cannot be created (names it).
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self.tmp_path = self.path.with_name(self.path.name + ".tmp")
+        try:
+            self.file: IO[bytes] = open(self.tmp_path, "wb")
+        except OSError as exc:
+            raise OutputError(f"{self.tmp_path}: cannot write ({exc.strerror or exc})") from exc
+        self._committed = False
+
+    def commit(self) -> int:
+        """Flush, fsync, close and rename to :attr:`path` (the rename made durable); returns the size.
+
+        An ``OSError`` propagates with the temporary file still there: call :meth:`discard`.
+        """
+        if self.file.closed:
+            raise OutputError(f"{self.path}: the write was already committed or discarded")
+        self.file.flush()
+        os.fsync(self.file.fileno())
+        size = self.file.tell()
+        self.file.close()
+        os.replace(self.tmp_path, self.path)
+        self._committed = True
+        fsync_dir(self.path.parent)
+        return size
+
+    def discard(self) -> None:
+        """Close and delete the temporary file (idempotent; a committed file stays)."""
+        self.file.close()
+        if not self._committed:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.tmp_path)
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:

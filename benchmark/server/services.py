@@ -1138,9 +1138,7 @@ def fail_job(
             sub = session.get(Submission, job.submission_id)
             if sub is not None:
                 sub.problems = cap_problems(problems)
-        session.execute(update(Worker).where(Worker.current_job_id == job_id).values(current_job_id=None))
-        session.flush()
-        _sync_submission(session, job.submission_id, now)
+        _detach_job(session, job, now)
     log.info("job %d attempt failed (%s)", job_id, "requeued" if again else "failed for good")
     if event is not None and config is not None:
         notify_failure(config, event)
@@ -1159,9 +1157,7 @@ def release_job(
             return False
         _append_log(job, f"released: {reason}", now)
         job.status, job.lease, job.worker_id, job.attempts = "queued", None, None, max(0, job.attempts - 1)
-        session.execute(update(Worker).where(Worker.current_job_id == job_id).values(current_job_id=None))
-        session.flush()
-        _sync_submission(session, job.submission_id, now)
+        _detach_job(session, job, now)
     log.info("job %d released (%s)", job_id, reason)
     return True
 
@@ -1188,15 +1184,20 @@ def requeue_stale(
                 job.status, job.lease, job.worker_id = "queued", None, None
                 job.public_error = (f"the worker scoring this stopped responding (attempt {job.attempts} of "
                                     f"{job.max_attempts}); queued again")  # fmt: skip
-            session.execute(update(Worker).where(Worker.current_job_id == job.id).values(current_job_id=None))
-            session.flush()
-            _sync_submission(session, job.submission_id, now)
+            _detach_job(session, job, now)
             n += 1
     if n:
         log.warning("requeued or failed %d stale jobs", n)
     for event in events:
         notify_failure(config, event)
     return n
+
+
+def _detach_job(session: Session, job: Job, now: datetime.datetime) -> None:
+    """After a job changed state: no worker points at it any more, and its submission follows it."""
+    session.execute(update(Worker).where(Worker.current_job_id == job.id).values(current_job_id=None))
+    session.flush()
+    _sync_submission(session, job.submission_id, now)
 
 
 def fail_retired_jobs(
@@ -1222,9 +1223,7 @@ def fail_retired_jobs(
             _append_log(job, f"phase {phase!r} is not in the config; the job failed", now)
             job.status, job.finished_at, job.lease = "failed", now, None
             job.public_error = retired_error(phase)
-            session.execute(update(Worker).where(Worker.current_job_id == job.id).values(current_job_id=None))
-            session.flush()
-            _sync_submission(session, job.submission_id, now)
+            _detach_job(session, job, now)
             n += 1
     if n:
         log.warning("%d queued or running jobs of retired phases failed", n)

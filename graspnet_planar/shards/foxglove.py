@@ -22,7 +22,6 @@ The protobuf packages are imported when a builder runs, never at import time.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 from pathlib import Path
@@ -33,6 +32,7 @@ import numpy.typing as npt
 
 from graspnet_planar.camera import CameraIntrinsics
 from graspnet_planar.errors import GraspnetPlanarError, OutputError
+from graspnet_planar.fileio import AtomicFile
 from graspnet_planar.grasps import Grasps6D, PlanarGrasps
 from graspnet_planar.gripper import GripperSpec
 from graspnet_planar.shards.view import DRAWN_GRASPS, ShardView
@@ -432,12 +432,9 @@ class FoxgloveFile:
         from graspnet_planar import __version__
 
         self.path = Path(path)
-        self.tmp_path = self.path.with_name(self.path.name + ".tmp")
-        try:
-            self._file: Any = open(self.tmp_path, "wb")
-        except OSError as exc:
-            raise OutputError(f"{self.tmp_path}: cannot write ({exc.strerror or exc})") from exc
-        self._writer = Writer(self._file, chunk_size=32 * 2**20, compression=CompressionType.ZSTD)
+        self._out = AtomicFile(self.path)
+        self.tmp_path = self._out.tmp_path
+        self._writer = Writer(self._out.file, chunk_size=32 * 2**20, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=f"graspnet-planar/{__version__}")
         if metadata:
             self._writer.add_metadata("graspnet_planar.viewer", metadata)
@@ -493,15 +490,11 @@ class FoxgloveFile:
 
     def close(self) -> Path:
         """Finish, fsync and rename the file into place; returns its path."""
-        if self._file is None:
+        if self._out.file.closed:
             return self.path
         try:
             self._writer.finish()
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
-            self._file = None
-            os.replace(self.tmp_path, self.path)
+            self._out.commit()
         except OSError as exc:
             self.abort()
             raise OutputError(f"{self.tmp_path}: cannot finish ({exc.strerror or exc})") from exc
@@ -509,11 +502,7 @@ class FoxgloveFile:
 
     def abort(self) -> None:
         """Discard the file."""
-        if self._file is not None:
-            self._file.close()
-            self._file = None
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(self.tmp_path)
+        self._out.discard()
 
 
 def write_view_file(path: str | os.PathLike[str], view: ShardView) -> Path:

@@ -12,7 +12,8 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from graspnet_planar.errors import ConfigError, GraspnetPlanarError, SourceDataError
-from graspnet_planar.shards.shard import ShardReader, ShardSummary, fsync_dir, sha256_file
+from graspnet_planar.fileio import fsync_dir
+from graspnet_planar.shards.shard import ShardReader, ShardSummary, sha256_file
 from graspnet_planar.shards.view import READABLE_SCHEMA_VERSIONS, SCHEMA_VERSION, shard_name
 
 __all__ = ["MANIFEST_NAME", "read_manifest", "verify_shards", "write_manifest"]

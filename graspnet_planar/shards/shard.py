@@ -19,6 +19,7 @@ from types import TracebackType
 from typing import IO, Any
 
 from graspnet_planar.errors import ConfigError, GraspnetPlanarError, OutputError, SourceDataError
+from graspnet_planar.fileio import AtomicFile
 from graspnet_planar.shards.view import (
     ARRAY_TOPICS,
     CAMERA_INFO_SCHEMA,
@@ -69,17 +70,6 @@ def sha256_file(path: str | os.PathLike[str]) -> str:
     except OSError as exc:
         raise SourceDataError(f"{os.fspath(path)}: cannot read ({exc})") from exc
     return h.hexdigest()
-
-
-def fsync_dir(path: Path) -> None:
-    """Make a rename in ``path`` durable (no-op where directories cannot be opened, i.e. Windows)."""
-    if os.name == "nt":
-        return
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 @dataclass(frozen=True)
@@ -189,13 +179,13 @@ class ShardWriter:
         if max_drawn_grasps is not None and (isinstance(max_drawn_grasps, bool) or int(max_drawn_grasps) < 0):
             raise ConfigError(f"{self.path}: max_drawn_grasps must be a non-negative int or None")
         self.max_drawn_grasps = None if max_drawn_grasps is None else int(max_drawn_grasps)
-        self.tmp_path = self.path.with_name(self.path.name + ".tmp")
         self.summary: ShardSummary | None = None
         self._view_ids: list[int] = []
         self._grasps = 0
-        self._file: IO[bytes] | None = open(self.tmp_path, "wb")
+        self._out = AtomicFile(self.path)
+        self.tmp_path = self._out.tmp_path
         try:
-            self._stream = _HashingStream(self._file)
+            self._stream = _HashingStream(self._out.file)
             self._writer = Writer(self._stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)  # type: ignore[arg-type]
             self._writer.start(profile="", library=f"graspnet-planar/{__version__}")
             self._writer.add_metadata(
@@ -248,7 +238,7 @@ class ShardWriter:
 
     def write_view(self, view: ShardView) -> None:
         """Append one view (its own MCAP chunk). Views must come in ascending view-id order."""
-        if self._file is None:
+        if self._out.file.closed:
             raise GraspnetPlanarError(f"{self.path}: the shard writer is closed")
         if (view.scene, view.camera) != (self.scene, self.camera):
             raise GraspnetPlanarError(
@@ -292,7 +282,7 @@ class ShardWriter:
         """Finish the file, fsync it, rename it to :attr:`path` and return its :class:`ShardSummary`."""
         if self.summary is not None:
             return self.summary
-        if self._file is None:
+        if self._out.file.closed:
             raise GraspnetPlanarError(f"{self.path}: the shard write was aborted")
         try:
             self._writer.add_metadata(
@@ -304,13 +294,7 @@ class ShardWriter:
                 },
             )
             self._writer.finish()
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            size = self._file.tell()
-            self._file.close()
-            self._file = None
-            os.replace(self.tmp_path, self.path)
-            fsync_dir(self.path.parent)
+            size = self._out.commit()
         except OSError as exc:
             self.abort()
             raise OutputError(
@@ -335,11 +319,7 @@ class ShardWriter:
 
     def abort(self) -> None:
         """Discard the shard: close and delete the temporary file (the final path is untouched)."""
-        if self._file is not None:
-            self._file.close()
-            self._file = None
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(self.tmp_path)
+        self._out.discard()
 
 
 class _BoundedFile:
