@@ -84,8 +84,21 @@ class DataConfig:
     depth_sigma_range: float = 0.01
     #: Data-loader worker processes.
     num_workers: int = 2
+    #: Ground-truth refinement at load time (``graspnet_planar.pipeline.refine``, the label
+    #: pipeline's rule): of each view's force-closure labels keep those whose depth is sane against
+    #: the observed depth, then the best ``refine_top_fraction`` by score, then a planar grasp NMS
+    #: (``refine_nms_distance`` m between fingertip centres, ``refine_nms_angle_deg``). The paper's
+    #: recipes: on (DGCAN's labels are "top 10 %, depth filter, NMS 0.02 m / 10°"); ``false`` keeps all.
+    refine_labels: bool = False
+    refine_top_fraction: float = 0.1
+    refine_nms_distance: float = 0.02
+    refine_nms_angle_deg: float = 10.0
     #: Keep every prepared view in memory after its first use (small sets, no augmentation, no workers).
     cache: bool = False
+    #: Folder of the on-disk cache of prepared views (decoded, resized, depth-filtered once; keyed by
+    #: the shards' SHA-256 and these settings, so stale entries are never read; ``model_zoo.data``):
+    #: ``auto`` = :func:`model_zoo.data.default_view_cache`, ``off`` = prepare every view every epoch.
+    view_cache: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -193,6 +206,7 @@ def _toml_value(value: Any) -> str:
 NOT_HASHED = (
     "data.shards",
     "data.num_workers",
+    "data.view_cache",
     "train.device",
     "train.checkpoint_every",
     "train.keep_checkpoints",
@@ -214,8 +228,20 @@ class _Hashable:
 
 
 def recipe_hash(config: ZooConfig) -> str:
-    """16 hex digits identifying what a recipe computes (every key but :data:`NOT_HASHED`)."""
+    """16 hex digits identifying what a recipe computes (every key but :data:`NOT_HASHED`).
+
+    The model's options the recipe leaves out enter with the builder's defaults, so a recipe that
+    relies on a default (``regression_pixels``, ``attention_logits``...) hashes differently when
+    that default changes.
+    """
     d = config.to_dict()
+    try:
+        defaults = _builder_defaults(config.model.name)
+    except ConfigError:  # an unregistered model: only what the recipe states
+        defaults = None
+    if defaults:
+        resolved = json.loads(json.dumps(defaults, default=_jsonable))
+        d["model"] = {**resolved, **d["model"]}
     for key in NOT_HASHED:
         section, _, name = key.rpartition(".")
         (d[section] if section else d).pop(name, None)
@@ -332,6 +358,11 @@ def _check(cfg: ZooConfig) -> None:
         problems.append(
             "data.cache needs data.flip_prob = 0, data.rotate_prob = 0 (augmented views differ each "
             "epoch) and data.num_workers = 0 (workers would each fill their own cache)"
+        )
+    if not 0 < d.refine_top_fraction <= 1 or d.refine_nms_distance < 0 or not 0 <= d.refine_nms_angle_deg <= 90:
+        problems.append(
+            "data.refine_top_fraction must be in (0, 1], data.refine_nms_distance >= 0 m, "
+            "data.refine_nms_angle_deg in [0, 90]"
         )
     if d.num_workers < 0:
         problems.append("data.num_workers must be >= 0")

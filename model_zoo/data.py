@@ -6,13 +6,24 @@ camera, split and (optional) camera-tilt filters, and turns each into a :class:`
 1. read the view with :class:`graspnet_planar.shards.ShardReader` (one chunk), decode each PNG once;
 2. resize by the dataset's scale (``u_batch = scale · u_original``; the raw depth by a normalised
    convolution that ignores holes, :func:`model_zoo.transforms.resize_depth`), pad to ``image_size``;
-3. training only: random flip and rotation of RGB, raw depth and labels together
-   (:class:`model_zoo.transforms.Augmentation`);
-4. depth: fill the holes and smooth (:class:`model_zoo.transforms.DepthFilter`) → ``depth``;
+3. depth: fill the holes and smooth (:class:`model_zoo.transforms.DepthFilter`) → ``depth``;
    the unfilled metres stay as ``depth_raw``;
+4. training only: random flip and rotation of RGB, both depths and labels together
+   (:class:`model_zoo.transforms.Augmentation`); the corners a rotation brings in are holes in
+   ``depth_raw`` and filled again (same rule, no second smoothing) in ``depth``;
 5. RGB: ImageNet normalisation.
 
-Labels are the shard grasps that pass force closure (``friction_coefficient > 0``) as
+Steps 1–3 do not depend on the epoch, so with a ``cache_dir`` they run once per view: the result
+(resized RGB, both depths, the labels, the camera) is stored as one ``.npz`` file under
+``cache_dir/<settings key>/<shard SHA-256>/<view>.npz``. The settings key hashes everything that
+changes the result (scale, image size, depth filter, label rule, the entry layout's version), and
+the shard's SHA-256 comes from the manifest, so a rebuilt shard or a changed setting never reads a
+stale entry. Entries are written atomically (:class:`graspnet_planar.fileio.AtomicFile`); one that
+cannot be read back (truncated, wrong arrays) is logged and rebuilt. Augmentation (step 4) and
+normalisation stay on the fly, so a cached sample equals an uncached one exactly.
+
+Labels are the shard grasps that pass force closure (``friction_coefficient > 0``), refined when a
+``refine`` rule is given (DGCAN's label folder: top 10 %, depth filter, NMS 0.02 m / 10°), as
 ``(u, v, d, w, h, θ, score)`` rows in the sample's pixels.
 
 Readers are opened lazily, per process, so the dataset is safe with ``DataLoader(num_workers > 0)``
@@ -22,11 +33,13 @@ with :func:`collate_views`.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
 import math
 import os
+import zipfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,21 +49,44 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from graspnet_planar.config import RefineConfig
 from graspnet_planar.errors import ConfigError, SourceDataError
 from model_zoo.api import Batch, ViewMeta
 from model_zoo.transforms import (
     Augmentation,
     DepthFilter,
     apply_augmentation,
+    augment_filled_depth,
     normalize_rgb,
     resize_depth,
     resize_image,
     resized_shape,
 )
 
-__all__ = ["ShardDataset", "ViewKey", "ViewSample", "collate_views", "make_loader"]
+__all__ = [
+    "VIEW_CACHE_VERSION",
+    "ShardDataset",
+    "ViewKey",
+    "ViewSample",
+    "collate_views",
+    "default_view_cache",
+    "make_loader",
+]
 
 log = logging.getLogger(__name__)
+
+#: Layout of a view-cache entry (the arrays it holds and what they mean); part of the settings key.
+VIEW_CACHE_VERSION = 1
+
+
+def default_view_cache() -> Path:
+    """Where prepared views are cached by default: ``$GRASPNET_PLANAR_CACHE/zoo-views``, else
+    ``$XDG_CACHE_HOME/graspnet-planar/zoo-views`` (``~/.cache/graspnet-planar/zoo-views``)."""
+    base = os.environ.get("GRASPNET_PLANAR_CACHE")
+    if base:
+        return Path(base) / "zoo-views"
+    xdg = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(xdg) / "graspnet-planar" / "zoo-views"
 
 
 @dataclass(frozen=True)
@@ -72,6 +108,69 @@ class ViewSample:
     depth_raw: torch.Tensor  # (1, H, W) float32 metres, 0 = hole
     grasps: torch.Tensor  # (N, 7) float32 (u, v, d, w, h, theta, score) in this sample's pixels
     meta: ViewMeta
+
+
+@dataclass
+class _Prepared:
+    """A view after the epoch-independent steps (read, resize, pad, depth filter, labels)."""
+
+    rgb: torch.Tensor  # (3, H, W) float32 0-255, not normalised
+    depth_raw: torch.Tensor  # (1, H, W)
+    depth: torch.Tensor  # (1, H, W) filled and smoothed
+    grasps: torch.Tensor  # (N, 7) in this sample's pixels
+    intrinsics: Any  # CameraIntrinsics
+    scale: float
+    valid_size: tuple[int, int]
+
+    _ARRAYS = ("rgb", "depth_raw", "depth", "grasps", "intrinsics", "scale", "valid_size")
+
+    def save(self, path: Path) -> None:
+        from graspnet_planar.fileio import AtomicFile
+
+        path.parent.mkdir(parents=True, exist_ok=True)
+        out = AtomicFile(path)
+        try:
+            np.savez(
+                out.file,
+                rgb=self.rgb.numpy(),
+                depth_raw=self.depth_raw.numpy(),
+                depth=self.depth.numpy(),
+                grasps=self.grasps.numpy(),
+                intrinsics=np.array(json.dumps(dataclasses.asdict(self.intrinsics))),
+                scale=np.array(self.scale, dtype=np.float64),
+                valid_size=np.array(self.valid_size, dtype=np.int64),
+            )
+            out.commit()
+        except BaseException:
+            out.discard()
+            raise
+
+    @classmethod
+    def load(cls, path: Path) -> _Prepared:
+        """Read an entry; ``ValueError`` (or ``OSError``, ``KeyError``...) when it is not a whole one."""
+        from graspnet_planar.camera import CameraIntrinsics
+
+        with open(path, "rb") as file:
+            z = np.load(file, allow_pickle=False)
+            if not isinstance(z, np.lib.npyio.NpzFile):
+                raise ValueError("not an .npz archive")
+            with z:
+                arrays = {name: z[name] for name in cls._ARRAYS}
+        rgb, depth_raw, depth, grasps = (arrays[n] for n in ("rgb", "depth_raw", "depth", "grasps"))
+        if rgb.ndim != 3 or rgb.shape[0] != 3 or depth.shape != (1, *rgb.shape[1:]) or depth_raw.shape != depth.shape:
+            raise ValueError(f"image shapes {rgb.shape}, {depth_raw.shape}, {depth.shape} do not match")
+        if grasps.ndim != 2 or grasps.shape[1] != 7 or arrays["valid_size"].shape != (2,):
+            raise ValueError(f"grasps {grasps.shape} / valid_size {arrays['valid_size'].shape} malformed")
+        w, h = (int(x) for x in arrays["valid_size"])
+        return cls(
+            torch.from_numpy(rgb),
+            torch.from_numpy(depth_raw),
+            torch.from_numpy(depth),
+            torch.from_numpy(grasps),
+            CameraIntrinsics(**json.loads(str(arrays["intrinsics"]))),
+            float(arrays["scale"]),
+            (w, h),
+        )
 
 
 class _Readers:
@@ -136,6 +235,15 @@ class ShardDataset(torch.utils.data.Dataset):
         With a seed, the augmentation of item ``i`` in epoch ``e`` is drawn from
         ``numpy.random.default_rng([seed, e, i])`` — reproducible whatever the worker count; call
         :meth:`set_epoch` every epoch. Without one, every draw takes fresh OS entropy.
+    refine : graspnet_planar.config.RefineConfig, optional
+        Ground-truth refinement of each view's force-closure labels at load time, the label
+        pipeline's own rule (:func:`graspnet_planar.pipeline.refine`: depth sanity against the
+        observed depth, the top fraction by score, planar grasp NMS), as DGCAN trained on "top 10 %,
+        depth filter, NMS 0.02 m / 10°" labels; ``None`` keeps every label. Its ``enabled`` flag is
+        not read: passing one refines.
+    cache_dir : path-like, optional
+        Keep the prepared views (read, resized, depth-filtered, labelled) in this folder and reuse
+        them in later epochs and runs (see the module notes); ``None``: prepare every access.
 
     Raises
     ------
@@ -158,6 +266,8 @@ class ShardDataset(torch.utils.data.Dataset):
         augment: Augmentation | None = None,
         depth_filter: DepthFilter | None = None,
         seed: int | None = None,
+        refine: RefineConfig | None = None,
+        cache_dir: str | os.PathLike[str] | None = None,
     ) -> None:
         from graspnet_planar.shards import read_manifest
 
@@ -190,9 +300,12 @@ class ShardDataset(torch.utils.data.Dataset):
         self.seed = seed
         self.epoch = 0
         self.max_tilt_deg = max_tilt_deg
+        self.cache_dir = Path(cache_dir) if cache_dir is not None else None
+        self.refine = refine
         self._readers = _Readers()
         self.views: list[ViewKey] = []
         self._entries = sorted(entries, key=lambda e: (e["scene"], e["camera"]))
+        self._shard_sha = {self.root / e["file"]: str(e["sha256"]) for e in self._entries}
         for entry in self._entries:
             path = self.root / entry["file"]
             reader = self._readers.get(path)
@@ -256,15 +369,81 @@ class ShardDataset(torch.utils.data.Dataset):
             return np.random.default_rng()
         return np.random.default_rng([int(self.seed), self.epoch, int(index)])
 
+    @property
+    def cache_key(self) -> str:
+        """16 hex digits of the settings that shape a prepared view (the cache entry's folder)."""
+        doc = {
+            "version": VIEW_CACHE_VERSION,
+            "scale": self.scale,
+            "image_size": self.image_size,
+            "depth_filter": dataclasses.asdict(self.depth_filter),
+            "labels": self._label_rule(),
+        }
+        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+
+    def cache_path(self, index: int) -> Path | None:
+        """The cache entry of view ``index`` (``None`` without a ``cache_dir``)."""
+        if self.cache_dir is None:
+            return None
+        key = self.views[index]
+        return self.cache_dir / self.cache_key / self._shard_sha[key.shard][:32] / f"{key.view:06d}.npz"
+
+    def _label_rule(self) -> dict[str, Any]:
+        rule: dict[str, Any] = {"keep": "friction_coefficient > 0"}
+        if self.refine is not None:
+            rule["refine"] = dataclasses.asdict(self.refine)
+        return rule
+
     def __getitem__(self, index: int) -> ViewSample:
         if not -len(self.views) <= index < len(self.views):
             raise IndexError(f"view index {index} out of range for {len(self.views)} views")
+        index = index % len(self.views)
+        key = self.views[index]
+        prepared = self._cached(index)
+        rgb, depth_raw, depth, grasps = prepared.rgb, prepared.depth_raw, prepared.depth, prepared.grasps
+        extra: dict[str, Any] = {"shard": str(key.shard), "valid_size": prepared.valid_size}
+        if self.augment is not None:
+            params = self.augment.sample(self._rng(index))
+            rgb, depth_raw, grasps = apply_augmentation(
+                params, rgb, depth_raw, grasps, drop_outside=self.augment.drop_outside
+            )
+            depth = augment_filled_depth(params, depth, fill=self.depth_filter.fill)
+            extra.update(flip=params.flip, rotation=params.angle)
+        meta = ViewMeta(
+            scene=key.scene,
+            camera=key.camera,
+            view=key.view,
+            scale=prepared.scale,
+            intrinsics=prepared.intrinsics,
+            extra=extra,
+        )
+        return ViewSample(normalize_rgb(rgb.clamp(0.0, 255.0)), depth, depth_raw, grasps.contiguous(), meta)
+
+    def _cached(self, index: int) -> _Prepared:
+        path = self.cache_path(index)
+        if path is None:
+            return self._prepare(index)
+        if path.is_file():
+            try:
+                return _Prepared.load(path)
+            except (OSError, ValueError, KeyError, EOFError, TypeError, zipfile.BadZipFile) as exc:
+                log.warning("%s: unreadable view-cache entry (%s), rebuilding it", path, exc)
+        prepared = self._prepare(index)
+        try:
+            prepared.save(path)
+        except OSError as exc:  # a full or read-only cache slows training, it does not stop it
+            log.warning("%s: cannot write the view-cache entry (%s)", path, exc)
+        return prepared
+
+    def _prepare(self, index: int) -> _Prepared:
+        """Steps 1-3 of the module notes: read, decode, resize, pad, filter the depth, take the labels."""
         key = self.views[index]
         view = self._readers.get(key.shard).read_view(key.view)
         where = f"{key.shard}: scene {key.scene} {key.camera} view {key.view}"
         k = view.intrinsics
         rgb8 = view.rgb()
-        depth_m = view.depth().astype(np.float32) / np.float32(k.depth_scale)
+        depth16 = view.depth()
+        depth_m = depth16.astype(np.float32) / np.float32(k.depth_scale)
         if rgb8.shape[:2] != depth_m.shape:
             raise SourceDataError(f"{where}: rgb is {rgb8.shape[1]}x{rgb8.shape[0]} but depth {depth_m.shape[::-1]}")
         height, width = depth_m.shape
@@ -288,34 +467,22 @@ class ShardDataset(torch.utils.data.Dataset):
             if pad_w or pad_h:
                 rgb = F.pad(rgb, (0, pad_w, 0, pad_h))
                 depth_raw = F.pad(depth_raw, (0, pad_w, 0, pad_h))
-        depth_raw = depth_raw[None]
-
-        g = view.grasps.fields()
-        positive = g["friction_coefficient"] > 0
-        rows = np.stack([g[c][positive] for c in ("u", "v", "d", "w", "h", "theta", "score")], axis=1)
-        grasps = torch.from_numpy(rows.astype(np.float32).reshape(-1, 7))
-        grasps[:, [0, 1, 3, 4]] *= scale
-
-        extra: dict[str, Any] = {"shard": str(key.shard), "valid_size": (out_w, out_h)}
-        if self.augment is not None:
-            params = self.augment.sample(self._rng(index))
-            rgb, depth_raw, grasps = apply_augmentation(
-                params, rgb, depth_raw, grasps, drop_outside=self.augment.drop_outside
-            )
-            extra.update(flip=params.flip, rotation=params.angle)
+        depth_raw = depth_raw[None].contiguous()
         try:
             depth = self.depth_filter(depth_raw, scale)
         except SourceDataError as exc:
             raise SourceDataError(f"{where}: {exc}") from exc
-        meta = ViewMeta(
-            scene=key.scene,
-            camera=key.camera,
-            view=key.view,
-            scale=float(scale),
-            intrinsics=k,
-            extra=extra,
-        )
-        return ViewSample(normalize_rgb(rgb.clamp_(0.0, 255.0)), depth, depth_raw, grasps.contiguous(), meta)
+
+        planar = view.grasps[view.grasps.friction_coefficient > 0]
+        if self.refine is not None:
+            from graspnet_planar.pipeline import refine as refine_labels
+
+            planar = refine_labels(planar, depth16, k, self.refine)
+        g = planar.fields()
+        rows = np.stack([g[c] for c in ("u", "v", "d", "w", "h", "theta", "score")], axis=1)
+        grasps = torch.from_numpy(rows.astype(np.float32).reshape(-1, 7))
+        grasps[:, [0, 1, 3, 4]] *= scale
+        return _Prepared(rgb.contiguous(), depth_raw, depth.contiguous(), grasps, k, float(scale), (out_w, out_h))
 
 
 def _scene_id(scene: object) -> int:

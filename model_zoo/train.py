@@ -44,6 +44,8 @@ from model_zoo.config import TrainConfig, ZooConfig, recipe_hash
 if TYPE_CHECKING:
     import torch
 
+    from graspnet_planar.config import RefineConfig
+
 __all__ = [
     "PRETRAINED_MODELS",
     "EpochBatchSampler",
@@ -264,7 +266,35 @@ def make_dataset(
             sigma_range=d.depth_sigma_range,
         ),
         seed=config.train.seed if train else None,
+        refine=label_refinement(config) if train else None,
+        cache_dir=view_cache_dir(config),
     )
+
+
+def label_refinement(config: ZooConfig) -> RefineConfig | None:
+    """The ground-truth refinement of ``data.refine_*`` (``None`` when ``data.refine_labels`` is off);
+    the depth-sanity bounds are the label pipeline's defaults."""
+    from graspnet_planar.config import RefineConfig
+
+    d = config.data
+    if not d.refine_labels:
+        return None
+    return RefineConfig(
+        enabled=True,
+        top_fraction=d.refine_top_fraction,
+        nms_distance=d.refine_nms_distance,
+        nms_angle_deg=d.refine_nms_angle_deg,
+    )
+
+
+def view_cache_dir(config: ZooConfig) -> Path | None:
+    """The folder of ``data.view_cache`` (``None`` for ``off``)."""
+    from model_zoo.data import default_view_cache
+
+    value = config.data.view_cache.strip()
+    if value in ("off", ""):
+        return None
+    return default_view_cache() if value == "auto" else Path(value).expanduser()
 
 
 def train(

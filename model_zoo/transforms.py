@@ -36,6 +36,7 @@ __all__ = [
     "Augmentation",
     "DepthFilter",
     "apply_augmentation",
+    "augment_filled_depth",
     "bilateral_filter",
     "canonical_angle",
     "denormalize_rgb",
@@ -543,3 +544,20 @@ def apply_augmentation(
         depth_raw = rotate_depth(depth_raw, params.angle)
         grasps = rotate_grasps(grasps, params.angle, height, width, drop_outside=drop_outside)
     return rgb, depth_raw, grasps
+
+
+def augment_filled_depth(
+    params: AugmentParams, depth: torch.Tensor, *, fill: Literal["nearest", "farthest"] = "nearest"
+) -> torch.Tensor:
+    """Apply one :class:`AugmentParams` to a filled (hole-free) depth image as
+    :func:`apply_augmentation` does to the raw one: the corners a rotation brings in are filled
+    again by ``fill`` (:func:`fill_depth_holes`), so the result has no hole; not smoothed again.
+
+    This lets the expensive filtering run once per view, before the augmentation (the view cache
+    of :class:`model_zoo.data.ShardDataset`).
+    """
+    if params.flip:
+        depth = hflip_image(depth)
+    if params.angle != 0.0:
+        depth = fill_depth_holes(rotate_depth(depth, params.angle), method=fill)
+    return depth

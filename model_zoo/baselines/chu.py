@@ -12,12 +12,16 @@ per-class NMS (axis-aligned, IoU 0.3) and a probability threshold follow, and ea
 becomes a grasp at the class's angle. Chu et al. predict no depth: ``d`` is the measured depth
 at the box centre + ``center_offset`` (20 mm), like DGCAN's ``center`` ablation.
 
-Differences from the TensorFlow original (``ivalab/grasp_multiObject_multiGrasp``), all options:
-anchors default to DGCAN's 32–256 px (the original's 128–512 px were sized for 227-px Cornell
-crops; DGCAN's paper compares on GraspNet-size images), RoIAlign 14×14 followed by the stride-2
-res5 (the original crops 7×7 and runs a stride-1 block 4: the same 7×7 output grid), and
-Smooth-L1 with β = 1 in both stages.
+The TensorFlow original (``ivalab/grasp_multiObject_multiGrasp``, on tf-faster-rcnn) is the default:
+a 512-channel 3×3 RPN conv (``gpn_channels``), crops of 14×14 max-pooled to 7×7 followed by block 4
+at stride 1 (``roi_crop = "crop7"``), Smooth-L1 with σ = 3 (β = 1/9) in the RPN (``gpn_beta``) and
+σ = 1 in the second stage. The remaining difference, an option too: anchors default to DGCAN's
+32–256 px (the original's 128–512 px were sized for 227-px Cornell crops; DGCAN's paper compares on
+GraspNet-size images). This project's earlier variant — an RPN conv as wide as the features
+(``gpn_channels = 0``), RoIAlign 14×14 and the stride-2 res5 (``roi_crop = "align14"``), β = 1
+(``gpn_beta = 1.0``) — is what ``cpu_chu`` trains.
 """
+
 
 from __future__ import annotations
 
@@ -41,7 +45,11 @@ from model_zoo.dgcan.model import check_batch, pad_to_multiple
 from model_zoo.dgcan.roi_head import ResRoIHead, pool_rois
 from model_zoo.dgcan.targets import sample_depth
 
-__all__ = ["Chu", "angle_class", "chu", "class_angle", "unrotated_boxes"]
+__all__ = ["ROI_CROPS", "Chu", "angle_class", "chu", "class_angle", "stride_one", "unrotated_boxes"]
+
+#: Second-stage crops: ``crop7`` (the original: a 14×14 crop max-pooled to 7×7, block 4 at stride 1)
+#: or ``align14`` (RoIAlign 14×14 and the stride-2 res5; the same 7×7 output grid).
+ROI_CROPS = ("crop7", "align14")
 
 #: Stds of the class-specific box deltas (Faster R-CNN's).
 BOX_STDS = (0.1, 0.1, 0.2, 0.2)
@@ -108,9 +116,13 @@ class Chu(nn.Module):
         max_detections: int = 100,
         center_offset: float = GRASPNETAPI_GRASP_DEPTH,
         size_divisor: int = 32,
+        roi_crop: str = "crop7",
         options: dict | None = None,
     ) -> None:
         super().__init__()
+        if roi_crop not in ROI_CROPS:
+            raise ConfigError(f"roi_crop must be one of {', '.join(ROI_CROPS)}, got {roi_crop!r}")
+        self.roi_crop = roi_crop
         if angle_classes < 2:
             raise ConfigError(f"angle_classes must be ≥ 2, got {angle_classes}")
         if max_detections < 1:
@@ -140,7 +152,10 @@ class Chu(nn.Module):
         return self.backbone(rgb, depth)
 
     def _outputs(self, feats: torch.Tensor, rois: Sequence[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-        x = self.head(pool_rois(feats, rois, output_size=14, stride=self.backbone.stride))
+        pooled = pool_rois(feats, rois, output_size=14, stride=self.backbone.stride)
+        if self.roi_crop == "crop7":  # tf-faster-rcnn's crop_pool_layer: crop_and_resize 14×14, max-pool 2
+            pooled = F.max_pool2d(pooled, 2)
+        x = self.head(pooled)
         return self.cls(x), self.box(x).reshape(x.shape[0], -1, 4)
 
     def forward(self, batch: Batch) -> dict[str, torch.Tensor]:
@@ -254,6 +269,9 @@ def chu(
     max_detections: int = 100,
     center_offset: float = GRASPNETAPI_GRASP_DEPTH,
     size_divisor: int = 32,
+    gpn_channels: int = 512,
+    gpn_beta: float = 1.0 / 9.0,
+    roi_crop: str = "crop7",
 ) -> Chu:
     """Build the Chu et al. baseline (defaults: the original's recipe where it applies).
 
@@ -289,6 +307,12 @@ def chu(
         Metres added to the measured centre depth.
     size_divisor : int
         Padding multiple of the input.
+    gpn_channels : int
+        Channels of the RPN's 3×3 conv (the original: 512; 0 = as many as the features).
+    gpn_beta : float
+        The RPN's Smooth-L1 ``β`` (the original: σ = 3, β = 1/σ² = 1/9).
+    roi_crop : {"crop7", "align14"}
+        Second-stage crop (:data:`ROI_CROPS`; the original: ``crop7``).
 
     Returns
     -------
@@ -322,8 +346,12 @@ def chu(
         test_post_nms=test_proposals,
         nms_iou=proposal_nms_iou,
         reg_normalizer="samples",
+        head_channels=gpn_channels or None,
+        reg_beta=gpn_beta,
     )
-    head = ResRoIHead(res5, stage_channels(backbone)[3], pool="avg", pooled_size=14)
+    if roi_crop == "crop7":
+        res5 = stride_one(res5)
+    head = ResRoIHead(res5, stage_channels(backbone)[3], pool="avg", pooled_size=7 if roi_crop == "crop7" else 14)
     return Chu(
         extractor,
         gpn,
@@ -338,5 +366,15 @@ def chu(
         max_detections=max_detections,
         center_offset=center_offset,
         size_divisor=size_divisor,
+        roi_crop=roi_crop,
         options=options,
     )
+
+
+def stride_one(layer: nn.Module) -> nn.Module:
+    """A torchvision ResNet stage with its first block's stride set to 1 (tf-faster-rcnn's block 4
+    after a 7×7 crop); the weights are unchanged, so ImageNet weights still load."""
+    for module in next(iter(layer.children())).modules():
+        if isinstance(module, nn.Conv2d) and module.stride != (1, 1):
+            module.stride = (1, 1)
+    return layer

@@ -179,11 +179,12 @@ def sample(
 class GPNHead(nn.Module):
     """3×3 conv + ReLU, then per anchor one objectness logit and four deltas (1×1 convs)."""
 
-    def __init__(self, in_channels: int, num_anchors: int) -> None:
+    def __init__(self, in_channels: int, num_anchors: int, hidden_channels: int | None = None) -> None:
         super().__init__()
-        self.conv = nn.Conv2d(in_channels, in_channels, 3, padding=1)
-        self.cls = nn.Conv2d(in_channels, num_anchors, 1)
-        self.reg = nn.Conv2d(in_channels, 4 * num_anchors, 1)
+        hidden = int(hidden_channels) if hidden_channels else in_channels
+        self.conv = nn.Conv2d(in_channels, hidden, 3, padding=1)
+        self.cls = nn.Conv2d(hidden, num_anchors, 1)
+        self.reg = nn.Conv2d(hidden, 4 * num_anchors, 1)
         for layer in (self.conv, self.cls, self.reg):
             nn.init.normal_(layer.weight, std=0.01)
             if layer.bias is not None:  # built with bias=True above
@@ -225,6 +226,11 @@ class GraspProposalNetwork(nn.Module):
         What the regression loss is divided by.
     reg_weight : float
         ``λ1``.
+    head_channels : int, optional
+        Channels of the head's 3×3 conv (``None`` or 0: ``in_channels``, as mmdet's RPN; Chu et
+        al.'s original: 512).
+    reg_beta : float
+        Smooth-L1 ``β`` of the regression loss (1; tf-faster-rcnn's RPN: σ = 3, i.e. β = 1/9).
     """
 
     def __init__(
@@ -248,8 +254,12 @@ class GraspProposalNetwork(nn.Module):
         nms_iou: float = 0.7,
         reg_normalizer: str = "positives",
         reg_weight: float = 1.0,
+        head_channels: int | None = None,
+        reg_beta: float = 1.0,
     ) -> None:
         super().__init__()
+        if not reg_beta > 0:
+            raise ConfigError(f"the GPN's smooth-L1 beta must be > 0, got {reg_beta!r}")
         if reg_normalizer not in REG_NORMALIZERS:
             raise ConfigError(f"reg_normalizer must be one of {', '.join(REG_NORMALIZERS)}, got {reg_normalizer!r}")
         if samples < 1 or not 0.0 < pos_fraction <= 1.0:
@@ -258,7 +268,7 @@ class GraspProposalNetwork(nn.Module):
         self.anchor_sizes = tuple(float(s) for s in anchor_sizes)
         self.anchor_ratios = tuple(float(r) for r in anchor_ratios)
         self.num_anchors = len(self.anchor_sizes) * len(self.anchor_ratios)
-        self.head = GPNHead(in_channels, self.num_anchors)
+        self.head = GPNHead(in_channels, self.num_anchors, head_channels)
         self.pos_iou, self.neg_iou, self.min_pos_iou = float(pos_iou), float(neg_iou), float(min_pos_iou)
         self.score_aware = bool(score_aware)
         self.samples, self.pos_fraction = int(samples), float(pos_fraction)
@@ -268,6 +278,7 @@ class GraspProposalNetwork(nn.Module):
         self.nms_iou = float(nms_iou)
         self.reg_normalizer = reg_normalizer
         self.reg_weight = float(reg_weight)
+        self.reg_beta = float(reg_beta)
         self._anchor_cache: dict[tuple[int, int, str], torch.Tensor] = {}
 
     def anchors(self, feature_size: tuple[int, int], device: torch.device) -> torch.Tensor:
@@ -349,7 +360,7 @@ class GraspProposalNetwork(nn.Module):
         pred, target = torch.cat(reg_pred), torch.cat(reg_target)
         n_reg = max(pred.shape[0] if self.reg_normalizer == "positives" else cls_t.numel(), 1)
         loss_cls = F.binary_cross_entropy_with_logits(cls_l.float(), cls_t.float(), reduction="sum") / n_cls
-        loss_reg = F.smooth_l1_loss(pred.float(), target.float(), beta=1.0, reduction="sum") / n_reg
+        loss_reg = F.smooth_l1_loss(pred.float(), target.float(), beta=self.reg_beta, reduction="sum") / n_reg
         return {"gpn_cls": loss_cls, "gpn_reg": self.reg_weight * loss_reg}
 
     def propose(

@@ -69,3 +69,37 @@ def test_empty_views_and_bad_options():
         chu(backbone="resnet18", angle_classes=1)
     with pytest.raises(ConfigError, match="backbone must be one of"):
         chu(backbone="vgg16")
+
+
+def test_the_originals_rpn_crop_and_beta_are_the_paper_recipe():
+    """chu.toml builds the tf-faster-rcnn original: RPN conv 512, a 14x14 crop max-pooled to 7x7 and
+    block 4 at stride 1 (a 7x7 grid out), RPN Smooth-L1 beta 1/9; cpu_chu keeps the earlier variant."""
+    from model_zoo.config import load_zoo_config
+    from model_zoo.dgcan.roi_head import pool_rois
+
+    paper = load_zoo_config("chu").model.options
+    assert (paper["gpn_channels"], paper["roi_crop"]) == (512, "crop7")
+    assert paper["gpn_beta"] == pytest.approx(1 / 9)
+    cpu = load_zoo_config("cpu_chu").model.options
+    assert (cpu["gpn_channels"], cpu["gpn_beta"], cpu["roi_crop"]) == (0, 1.0, "align14")
+
+    torch.manual_seed(0)
+    model = chu(backbone="resnet18", **SMALL)  # the builder's defaults are the original's
+    assert model.gpn.head.conv.out_channels == 512 and model.gpn.head.cls.in_channels == 512
+    assert model.gpn.reg_beta == pytest.approx(1 / 9) and model.roi_crop == "crop7"
+    old = chu(backbone="resnet18", gpn_channels=0, gpn_beta=1.0, roi_crop="align14", **SMALL)
+    assert old.gpn.head.conv.out_channels == 256  # resnet18 res4
+    feats = torch.randn(1, 256, 8, 8)
+    rois = [torch.tensor([[10.0, 10.0, 90.0, 70.0]])]
+    for m in (model, old):
+        m.eval()
+        pooled = pool_rois(feats, rois, output_size=14, stride=16)
+        grid = m.head.res5(torch.nn.functional.max_pool2d(pooled, 2) if m is model else pooled)
+        assert grid.shape[-2:] == (7, 7)
+    # the RPN's beta: a regression error of 0.05 is quadratic under beta 1/9 (0.5 x^2 / beta)
+    x = torch.tensor([0.05])
+    assert float(torch.nn.functional.smooth_l1_loss(x, torch.zeros(1), beta=model.gpn.reg_beta)) == pytest.approx(
+        0.5 * 0.05**2 * 9
+    )
+    with pytest.raises(ConfigError, match="roi_crop"):
+        chu(backbone="resnet18", roi_crop="pool5", **SMALL)

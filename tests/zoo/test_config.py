@@ -131,6 +131,24 @@ def test_hash_ignores_where_and_how_fast(tiny_registered: None) -> None:
     assert len(recipe_hash(base)) == 16
 
 
+def test_hash_includes_the_builders_defaults(monkeypatch: pytest.MonkeyPatch) -> None:
+    """An option left to the builder's default is hashed as that default: the same hash as stating
+    it, another hash once the default changes (a ``regression_pixels`` default changed without it)."""
+
+    def tiny_a(*, channels: int = 8, regression_pixels: str = "labels") -> object:
+        return tiny(channels=channels)
+
+    def tiny_b(*, channels: int = 8, regression_pixels: str = "all") -> object:
+        return tiny(channels=channels)
+
+    monkeypatch.setitem(MODELS, "tiny", tiny_a)
+    implicit = recipe_hash(load_zoo_config(None, ["model.name=tiny"]))
+    assert implicit == recipe_hash(load_zoo_config(None, ["model.name=tiny", "model.regression_pixels=labels"]))
+    monkeypatch.setitem(MODELS, "tiny", tiny_b)
+    assert recipe_hash(load_zoo_config(None, ["model.name=tiny"])) != implicit
+    assert recipe_hash(load_zoo_config(None, ["model.name=tiny", "model.regression_pixels=labels"])) == implicit
+
+
 def test_toml_and_dict_round_trips(tmp_path: Path, tiny_registered: None) -> None:
     cfg = load_zoo_config(None, ["model.name=tiny", "model.channels=3", "train.lr_steps=[5, 8]", "data.scale=0.25"])
     again = load_zoo_config(write(tmp_path / f"{cfg.name}.toml", cfg.to_toml()))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import pickle
 import shutil
 
@@ -171,3 +172,112 @@ def test_missing_or_broken_folders_raise_typed_errors(tiny_shards, tmp_path):
     (copy / first).unlink()
     with pytest.raises(SourceDataError, match="missing"):
         ShardDataset(copy)
+
+
+# ----------------------------------------------------------------------------- the view cache
+def _same(a, b):
+    for name in ("rgb", "depth", "depth_raw", "grasps"):
+        assert torch.equal(getattr(a, name), getattr(b, name)), name
+    assert a.meta == b.meta
+
+
+def test_a_cached_view_equals_the_uncached_one_exactly(tiny_shards, tmp_path):
+    aug = Augmentation(hflip_prob=0.5, rotate_prob=1.0, max_rotation_deg=180.0)
+    with (
+        ShardDataset(tiny_shards, scale=SCALE, augment=aug, seed=5) as plain,
+        ShardDataset(tiny_shards, scale=SCALE, augment=aug, seed=5, cache_dir=tmp_path) as cached,
+    ):
+        for index in (0, 3):
+            path = cached.cache_path(index)
+            assert path is not None and not path.exists()
+            first = cached[index]  # prepared and written
+            assert path.is_file()
+            mtime = path.stat().st_mtime_ns
+            _same(first, plain[index])
+            cached.set_epoch(1)
+            plain.set_epoch(1)
+            again = cached[index]  # read back, augmented afresh
+            assert path.stat().st_mtime_ns == mtime
+            _same(again, plain[index])
+            assert again.meta.extra["rotation"] != first.meta.extra["rotation"]
+            cached.set_epoch(0)
+            plain.set_epoch(0)
+        # an un-augmented view is the prepared entry itself
+    with ShardDataset(tiny_shards, scale=SCALE, cache_dir=tmp_path) as a, ShardDataset(tiny_shards, scale=SCALE) as b:
+        _same(a[0], b[0])
+        _same(a[0], b[0])  # second read from the cache
+
+
+def test_a_changed_setting_or_shard_gets_a_new_entry(tiny_shards, tmp_path):
+    from model_zoo.transforms import DepthFilter
+
+    with ShardDataset(tiny_shards, scale=SCALE, cache_dir=tmp_path) as base:
+        path = base.cache_path(0)
+        base[0]
+    variants = [
+        {"scale": 0.0625},
+        {"scale": SCALE, "depth_filter": DepthFilter(sigma_space=3.0)},
+        {"scale": SCALE, "depth_filter": DepthFilter(fill="farthest")},
+        {"image_size": (176, 96)},
+    ]
+    for kwargs in variants:
+        with ShardDataset(tiny_shards, cache_dir=tmp_path, **kwargs) as other:
+            assert other.cache_path(0) != path, kwargs
+    # a rebuilt shard (new SHA-256 in the manifest) is a new entry too
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_shards, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest["shards"][0]["sha256"] = "0" * 64
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    with ShardDataset(copy, scale=SCALE, cache_dir=tmp_path) as changed:
+        assert changed.views[0].view == base.views[0].view
+        assert changed.cache_path(0) != path and changed.cache_path(0).parent.parent == path.parent.parent
+
+
+def test_a_corrupt_entry_is_rebuilt(tiny_shards, tmp_path, caplog):
+    with ShardDataset(tiny_shards, scale=SCALE) as plain:
+        expected = plain[0]
+    with ShardDataset(tiny_shards, scale=SCALE, cache_dir=tmp_path) as ds:
+        ds[0]
+        path = ds.cache_path(0)
+        whole = path.read_bytes()
+        for broken in (whole[: len(whole) // 2], b"", b"not an npz"):
+            path.write_bytes(broken)
+            with caplog.at_level("WARNING", logger="model_zoo.data"):
+                _same(ds[0], expected)
+            assert "rebuilding" in caplog.text
+            caplog.clear()
+            assert path.read_bytes() == whole  # rewritten whole
+        # an entry with the wrong arrays (another layout) is rebuilt as well
+        np.savez(path, rgb=np.zeros((3, 2, 2), np.float32))
+        _same(ds[0], expected)
+        assert not list(path.parent.glob("*.tmp"))
+
+
+def test_refinement_at_load_time_is_the_pipelines_rule(tiny_shards, tmp_path):
+    """``refine``: each view's force-closure labels go through the label pipeline's own refinement
+    (depth sanity, top fraction, planar NMS) before scaling; the cache keys the rule."""
+    from graspnet_planar.config import RefineConfig
+    from graspnet_planar.pipeline import refine
+
+    rule = RefineConfig(enabled=True)
+    views = _shard_views(tiny_shards)
+    with (
+        ShardDataset(tiny_shards, scale=SCALE, refine=rule, cache_dir=tmp_path) as ds,
+        ShardDataset(tiny_shards, scale=SCALE, cache_dir=tmp_path) as everything,
+    ):
+        assert ds.cache_key != everything.cache_key
+        fewer = 0
+        for index in range(len(ds)):
+            key = ds.views[index]
+            view = views[(key.scene, key.camera, key.view)]
+            kept = refine(view.grasps[view.grasps.friction_coefficient > 0], view.depth(), view.intrinsics, rule)
+            g = kept.fields()
+            expected = np.stack([g[c] for c in ("u", "v", "d", "w", "h", "theta", "score")], axis=1)
+            expected[:, [0, 1, 3, 4]] *= SCALE
+            got = ds[index].grasps.numpy()
+            np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-5)
+            all_labels = len(everything[index].grasps)
+            assert 0 < len(got) <= max(1, int(np.ceil(0.1 * all_labels)))
+            fewer += len(got) < all_labels
+        assert fewer == len(ds)
