@@ -62,6 +62,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     for name in args.recipes:
         cfg = load_zoo_config(name)
+        if cfg.model.options.get("depth_bin_range") == ():  # from the training labels, at train time
+            cfg = load_zoo_config(name, ["model.depth_bin_range=[0.3, 0.7]"])  # random weights: any range
         torch.manual_seed(0)
         model = build_model(cfg).eval()
         params = sum(p.numel() for p in model.parameters())

@@ -146,10 +146,15 @@ class PredictConfig:
     max_per_view: int = 0
     #: DGCAN-CD: drop grasps that collide with the observed depth point cloud.
     collision_filter: bool = False
-    #: The collision filter's parameters (graspnet-baseline's ModelFreeCollisionDetector).
+    #: The collision filter's parameters: these defaults are graspnet-baseline's
+    #: ModelFreeCollisionDetector (voxel 0.01 m, threshold 0.01, the raw depth); DGCAN's code, in
+    #: ``dgcan_r50_cd``, uses voxel 0.008 m, threshold 0.001 and the filtered depth.
     collision_voxel_size: float = 0.01
     collision_approach_dist: float = 0.05
     collision_thresh: float = 0.01
+    #: Depth the collision filter reads, at the original resolution: ``raw`` (the sensor's, holes
+    #: dropped) or ``filtered`` (holes filled and smoothed by the recipe's ``[data] depth_*`` filter).
+    collision_depth: str = "raw"
 
 
 @dataclass(frozen=True)
@@ -374,6 +379,8 @@ def _check(cfg: ZooConfig) -> None:
         problems.append("predict.max_per_view must be >= 0 (0 = the submission row cap)")
     if min(p.collision_voxel_size, p.collision_approach_dist, p.collision_thresh) <= 0:
         problems.append("predict.collision_* must be > 0")
+    if p.collision_depth not in ("raw", "filtered"):
+        problems.append(f"predict.collision_depth must be raw or filtered, got {p.collision_depth!r}")
     if problems:
         raise ConfigError(f"{cfg.name}: " + "; ".join(problems))
     parse_id_ranges(d.train_scenes, what="data.train_scenes")

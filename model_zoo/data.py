@@ -341,6 +341,26 @@ class ShardDataset(torch.utils.data.Dataset):
         }
         return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
 
+    def label_depth_range(self) -> tuple[float, float]:
+        """``(min, max)`` fingertip depth ``d`` (metres) of the force-closure labels of every view
+        (read from the shards, no image decoded).
+
+        Raises
+        ------
+        SourceDataError
+            No view has a force-closure label.
+        """
+        lo, hi = math.inf, -math.inf
+        for key in self.views:
+            grasps = self._readers.get(key.shard).read_view(key.view).grasps
+            d = grasps.d[grasps.friction_coefficient > 0]
+            if d.size:
+                lo, hi = min(lo, float(d.min())), max(hi, float(d.max()))
+        self._readers.close()
+        if not hi > lo:
+            raise SourceDataError(f"{self.root}: no force-closure labels with a depth range in {len(self.views)} views")
+        return lo, hi
+
     def set_epoch(self, epoch: int) -> None:
         """Set the epoch that seeds the augmentation (with ``seed``); call before each epoch's loader."""
         self.epoch = int(epoch)

@@ -85,7 +85,8 @@ class DenseSpec:
     peak_min_distance : int
         Peaks are at least this many pixels apart (Chebyshev), in batch pixels.
     peak_threshold : float or None
-        A peak's Q must exceed this; ``None`` (default) keeps the best ``max_detections`` peaks
+        A peak's Q must exceed this (the string ``"none"``, as a TOML file writes None, is None);
+        ``None`` (default) keeps the best ``max_detections`` peaks
         whatever their Q — the AP divides P@k by k, so low-ranked extra grasps never lower it, and
         a briefly trained model still proposes its best guesses (GG-CNN uses 0.2).
     max_detections : int
@@ -130,6 +131,8 @@ class DenseSpec:
                 raise ConfigError(
                     f"{name} must be a {'non-negative' if name[0] == 'p' else 'positive'} int, got {value!r}"
                 )
+        if isinstance(self.peak_threshold, str) and self.peak_threshold.lower() == "none":  # TOML has no null
+            object.__setattr__(self, "peak_threshold", None)
         for name in ("quality_floor", "center_offset", "peak_threshold"):
             value = getattr(self, name)
             if value is None and name == "peak_threshold":

@@ -218,7 +218,10 @@ def predict_shards(
         collate_fn=collate_views,
         num_workers=config.data.num_workers,
     )
-    depth_source = _DepthSource(Path(shards), camera) if use_filter else None
+    depth_source = None
+    if use_filter:
+        depth_filter = dataset.depth_filter if p_cfg.collision_depth == "filtered" else None
+        depth_source = _DepthSource(Path(shards), camera, depth_filter)
     views: dict[int, list[int]] = {s: [] for s in scenes}
     dropped: dict[str, int] = {}
     n_grasps = collisions = 0
@@ -294,10 +297,12 @@ def _extra(config: ZooConfig, weights: str | os.PathLike[str], collision_filter:
 
 
 class _DepthSource:
-    """Original-resolution observed depth (metres) of shard views, for the collision filter."""
+    """Original-resolution observed depth (metres) of shard views, for the collision filter: raw, or
+    filled and smoothed by ``depth_filter`` (a :class:`model_zoo.transforms.DepthFilter`, at scale 1)."""
 
-    def __init__(self, shards: Path, camera: str) -> None:
+    def __init__(self, shards: Path, camera: str, depth_filter: Any = None) -> None:
         self.shards, self.camera = shards, camera
+        self.depth_filter = depth_filter
         self._readers: dict[int, Any] = {}
 
     def depth_m(self, scene: int, view: int) -> npt.NDArray[np.float64]:
@@ -306,7 +311,13 @@ class _DepthSource:
         if scene not in self._readers:
             self._readers[scene] = ShardReader(self.shards / shard_name(scene, self.camera))
         v = self._readers[scene].read_view(view)
-        return v.depth().astype(np.float64) / float(v.intrinsics.depth_scale)
+        depth = v.depth().astype(np.float64) / float(v.intrinsics.depth_scale)
+        if self.depth_filter is None:
+            return depth
+        import torch
+
+        filtered = self.depth_filter(torch.from_numpy(depth.astype(np.float32)), 1.0)
+        return filtered.numpy().astype(np.float64)  # type: ignore[no-any-return]
 
     def close(self) -> None:
         for reader in self._readers.values():

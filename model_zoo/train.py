@@ -287,6 +287,33 @@ def label_refinement(config: ZooConfig) -> RefineConfig | None:
     )
 
 
+def resolve_depth_bins(config: ZooConfig, dataset: Any) -> ZooConfig:
+    """The recipe with ``model.depth_bin_range = []`` (the paper's "from the maximum to the minimum
+    depth value of scenes") replaced by the training labels' ``(min, max)`` depth, rounded outward
+    to the millimetre (:meth:`model_zoo.data.ShardDataset.label_depth_range`); other recipes as given.
+
+    Raises
+    ------
+    ConfigError
+        The range is asked for but the dataset cannot tell it (not a ``ShardDataset``).
+    """
+    options = config.model.options
+    if "depth_bin_range" not in options or len(options["depth_bin_range"]) != 0:
+        return config
+    if not hasattr(dataset, "label_depth_range"):
+        raise ConfigError(
+            f"recipe {config.name}: model.depth_bin_range = [] takes the range from the training shards; "
+            f"this dataset ({type(dataset).__name__}) cannot tell it, give (min, max) in metres"
+        )
+    lo, hi = dataset.label_depth_range()
+    bin_range = (math.floor(lo * 1000) / 1000, math.ceil(hi * 1000) / 1000)
+    bins = int(options.get("depth_bins", 40))
+    log.info("depth bins from the training labels: %d over %.3f-%.3f m (%.1f mm each)", bins, *bin_range,
+             (bin_range[1] - bin_range[0]) / bins * 1000)  # fmt: skip
+    model = replace(config.model, options={**options, "depth_bin_range": bin_range})
+    return replace(config, model=model)
+
+
 def view_cache_dir(config: ZooConfig) -> Path | None:
     """The folder of ``data.view_cache`` (``None`` for ``off``)."""
     from model_zoo.data import default_view_cache
@@ -369,6 +396,7 @@ def train(
         raise SourceDataError(
             f"{shards}: no training views (scenes {config.data.train_scenes}, cameras {', '.join(config.data.cameras)})"
         )
+    config = resolve_depth_bins(config, getattr(dataset, "dataset", dataset))  # _CachedViews wraps one
 
     torch.manual_seed(t_cfg.seed)
     model = build_model(config).to(device)

@@ -140,6 +140,12 @@ class DGCAN(nn.Module):
 
 def _pair(value: Sequence[float], what: str) -> tuple[float, float]:
     vals = tuple(float(v) for v in value)
+    if not vals and what == "depth_bin_range":
+        raise ConfigError(
+            "depth_bin_range = [] means 'from the training labels': zoo train resolves it "
+            "(model_zoo.train.resolve_depth_bins) and stores the range in the checkpoint's recipe; "
+            "to build the model directly give (min, max) in metres"
+        )
     if len(vals) != 2:
         raise ConfigError(f"{what} needs two values (min, max), got {list(value)}")
     return vals[0], vals[1]
@@ -228,7 +234,9 @@ def dgcan(
     depth_mode : {"regression", "classification", "center"}
         Grasp depth (the paper's Table IV).
     depth_bins, depth_bin_range : int, (float, float)
-        Depth classes and their range in metres (``"classification"``).
+        Depth classes and their range in metres (``"classification"``); ``[]`` in a recipe: the
+        training labels' range, as the paper ("from the maximum to the minimum depth value of
+        scenes", ≈ 6 mm bins), filled in by ``zoo train`` (:func:`model_zoo.train.resolve_depth_bins`).
     center_offset : float
         Metres added to the measured centre depth (``"center"``).
     grasp_target_stds : 7 floats
@@ -291,7 +299,11 @@ def dgcan(
         depth_mode,
         stds=grasp_target_stds,
         bins=depth_bins,
-        bin_range=_pair(depth_bin_range, "depth_bin_range"),
+        bin_range=(  # an unresolved [] is no error where no class is used
+            _pair(depth_bin_range, "depth_bin_range")
+            if depth_mode == "classification" or depth_bin_range
+            else (0.3, 0.7)
+        ),
         center_offset=center_offset,
     )
     gpn = GraspProposalNetwork(

@@ -55,11 +55,12 @@ COMMON = [
     "train.checkpoint_every=100000",
 ]
 
-#: recipe, overrides, least share of the labels' AP, per model family.
+#: recipe, overrides, least share of the labels' AP, per model family. The cpu_* recipes: this project's
+#: variant of the dense decoding (learned depth offset, score-valued Q, no Q threshold), measured here.
 FAMILIES: dict[str, tuple[str, list[str], float]] = {
-    "ggcnn2": ("ggcnn2", ["data.scale=0.125", "train.lr=3e-3", "train.max_iters=150"], 0.2),
+    "ggcnn2": ("cpu_ggcnn2", ["data.scale=0.125", "train.lr=3e-3", "train.max_iters=150"], 0.2),
     "grconvnet": (
-        "grconvnet",
+        "cpu_grconvnet",
         ["data.scale=0.125", "model.channel_size=8", "model.dropout=0.0", "train.lr=3e-3", "train.max_iters=150"],
         0.08,
     ),

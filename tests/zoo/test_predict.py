@@ -120,6 +120,47 @@ def test_collision_filter_removes_what_collision_free_rejects(
                     np.testing.assert_allclose(b.load_view(scene, "realsense", view.view), expected, rtol=1e-6)
 
 
+def test_dgcan_cd_uses_dgcans_code_parameters_on_the_filtered_depth(
+    tiny_shards: Path, tmp_path: Path, registered: None
+) -> None:
+    """dgcan_r50_cd: voxel 0.008 m, threshold 0.001, the filtered depth (DGCAN's code), with the
+    detector gripper (fingers 0.06 m long, 0.01 m thick); predict passes exactly these."""
+    import torch
+
+    from graspnet_planar.gripper import GripperSpec
+    from model_zoo.collision_filter import collision_free
+    from model_zoo.transforms import DepthFilter
+
+    p = load_zoo_config("dgcan_r50_cd").predict
+    assert (p.collision_filter, p.collision_voxel_size, p.collision_thresh, p.collision_depth) == (
+        True, 0.008, 0.001, "filtered"
+    )  # fmt: skip
+    gripper = GripperSpec.graspnet_baseline_detector()
+    assert (gripper.finger_base + gripper.grasp_depth, gripper.finger_thickness) == pytest.approx((0.06, 0.01))
+    assert load_zoo_config(None).predict.collision_depth == "raw"
+
+    rows = (
+        "[[60.0, 40.0, 0.0, 3.0, 1.0, 0.0, 0.9], [60.0, 40.0, 0.06, 3.0, 1.0, 0.0, 0.8],"
+        " [90.0, 50.0, 0.01, 9.0, 2.0, 0.5, 0.7]]"
+    )
+    cd = ["predict.collision_voxel_size=0.008", "predict.collision_thresh=0.001", "predict.collision_depth='filtered'"]
+    weights = weights_file(tmp_path / "model.pt", ["model.name=fixed", f"model.rows={rows}", *cd])
+    plain = predict_shards(weights, tiny_shards, tmp_path / "plain", camera="realsense", scenes=[0], progress=False)
+    filtered = predict_shards(weights, tiny_shards, tmp_path / "cd", camera="realsense", scenes=[0],
+                              collision_filter=True, progress=False)  # fmt: skip
+    depth_filter = DepthFilter()
+    with Submission.open(plain.path) as a, Submission.open(filtered.path) as b:
+        with ShardReader(tiny_shards / shard_name(0, "realsense")) as reader:
+            for view in reader:
+                before = a.load_view(0, "realsense", view.view).astype(np.float64)
+                raw = view.depth().astype(np.float64) / view.intrinsics.depth_scale
+                smooth = depth_filter(torch.from_numpy(raw.astype(np.float32)), 1.0).numpy().astype(np.float64)
+                keep = collision_free(before, smooth, view.intrinsics, gripper=gripper, voxel_size=0.008,
+                                      collision_thresh=0.001)  # fmt: skip
+                np.testing.assert_allclose(b.load_view(0, "realsense", view.view), before[keep], rtol=1e-6)
+    assert filtered.collisions > 0
+
+
 def test_bad_requests(tiny_shards: Path, tmp_path: Path, registered: None) -> None:
     weights = weights_file(tmp_path / "run" / "model.pt", ["model.name=tiny"])
     with pytest.raises(ConfigError, match="pass --camera"):
