@@ -39,8 +39,8 @@ def sync(device: torch.device) -> None:
 
 
 def check(name: str, device: torch.device, width: int, height: int, batch_size: int, iters: int,
-          warmup: int) -> dict[str, object]:  # fmt: skip
-    cfg = load_zoo_config(name)
+          warmup: int, overrides: list[str] | tuple[str, ...] = ()) -> dict[str, object]:  # fmt: skip
+    cfg = load_zoo_config(name, list(overrides))
     torch.manual_seed(0)
     model = build_model(cfg).to(device)
     optimizer = make_optimizer(model, cfg.train)
