@@ -16,7 +16,8 @@ camera, split and (optional) camera-tilt filters, and turns each into a :class:`
 Steps 1–3 do not depend on the epoch, so with a ``cache_dir`` they run once per view: the result
 (resized RGB, both depths, the labels, the camera) is stored as one ``.npz`` file under
 ``cache_dir/<settings key>/<shard SHA-256>/<view>.npz``. The settings key hashes everything that
-changes the result (scale, image size, depth filter, label rule, the entry layout's version), and
+changes the result (scale, image size, depth filter, label rule, the entry layout's version, the
+package version), and
 the shard's SHA-256 comes from the manifest, so a rebuilt shard or a changed setting never reads a
 stale entry. Entries are written atomically (:class:`graspnet_planar.fileio.AtomicFile`); one that
 cannot be read back (truncated, wrong arrays) is logged and rebuilt. Augmentation (step 4) and
@@ -392,8 +393,11 @@ class ShardDataset(torch.utils.data.Dataset):
     @property
     def cache_key(self) -> str:
         """16 hex digits of the settings that shape a prepared view (the cache entry's folder)."""
+        from graspnet_planar import __version__
+
         doc = {
             "version": VIEW_CACHE_VERSION,
+            "package": __version__,  # a release may change the resize, the filter or the refinement
             "scale": self.scale,
             "image_size": self.image_size,
             "depth_filter": dataclasses.asdict(self.depth_filter),
