@@ -1,26 +1,40 @@
-"""The model zoo's evidence runs: train recipes on a shard folder, predict its test scenes, score them
-with the benchmark, and write a markdown table beside the DGCAN paper's numbers.
+"""The CPU ranking benchmark of the model zoo: every row of the DGCAN paper's tables, trained with
+several seeds on a named synthetic benchmark, scored by the benchmark, written as JSON and markdown.
 
-For each recipe: ``train`` into ``OUT/runs/<recipe>`` (a finished run, one with ``model.pt``, is
-reused; an interrupted one resumes), ``predict`` the test scenes of the shards into
-``OUT/predictions/<recipe>`` (with ``--cd`` recipes a second time with the collision filter, as
-``<recipe>_cd``, DGCAN-CD), score each submission with ``graspnet-planar-v1`` into
-``OUT/reports/<name>.json``, then write ``OUT/results.md``: our AP per split next to the paper's
-row for that recipe (Tables II, IV and V, RealSense unless ``--camera kinect``), and the
-benchmark's Table II text. On synthetic data the absolute numbers are not comparable with the
-paper's; the order of the rows is what the ablations are about.
+One resumable command. It synthesizes the benchmark's GraspNet tree and builds its shards (skipped
+when they exist), scores the labels themselves (the upper bound), then for every row and seed trains
+the row's recipe (``OUT/runs/<recipe>/seed<k>``; an interrupted run resumes from its newest
+checkpoint), predicts the test scenes, scores them with ``graspnet-planar-v1`` and stores the unit's
+result in ``OUT/results/<row>/seed<k>.json`` (a stored unit is not run again). Each row is also scored
+untrained (its recipe's initial weights, seed 0), so a row that learned nothing shows it. DGCAN-CD is
+``cpu_dgcan``'s weights predicted with the collision filter: no training of its own.
 
-    .venv/bin/python benchmarks/zoo_results.py --shards SHARDS --root GRASPNET_TREE [--out runs/zoo_results]
-        [--recipes cpu_dgcan cpu_dgcan_rgb cpu_dgcan_concat cpu_dgcan_center] [--cd cpu_dgcan]
-        [--camera realsense] [--scenes 100-189] [--set train.max_iters=500 ...] [--jobs 2]
+With ``--max-minutes`` it stops after the unit that crossed the budget, so the benchmark runs in
+parts; run the same command again to go on. ``--report`` (also done at the end of every run) writes
+``DOCS/results/cpu-benchmark.json``, the loss curves and a picture of predictions beside labels
+(``DOCS/results/*.png``) and ``DOCS/results.md`` from whatever units are stored.
+
+    .venv/bin/python benchmarks/zoo_results.py [--out runs/cpu-benchmark] [--benchmark cpu-v1]
+        [--rows dgcan ggcnn2 ...] [--seeds 0 1] [--max-minutes 90] [--report] [--docs docs]
+        [--set train.max_iters=500 ...] [--jobs 2]
+
+``--root``/``--shards`` score an existing tree instead of the named benchmark's (``--train-scenes``,
+``--test-scenes`` then say which scenes are which).
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime
+import itertools
+import json
+import math
+import os
+import shlex
+import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,126 +55,546 @@ PAPER_AP: dict[str, dict[str, tuple[float, float, float]]] = {
     "RGB-D-Sum (Table V)": {"realsense": (48.08, 38.95, 15.43)},
     "RGB-D-Concat (Table V)": {"realsense": (48.61, 40.46, 16.82)},
 }
-#: Recipe (without a ``cpu_`` prefix) → paper row.
-PAPER_ROW = {
-    "dgcan_r50": "DGCAN (Table II)",
-    "dgcan": "DGCAN (Table II)",
-    "dgcan_r50_cd": "DGCAN-CD (Table II)",
-    "dgcan_cd": "DGCAN-CD (Table II)",
-    "dgcan_rgb": "RGB (Table V)",
-    "dgcan_rgd": "RGD (Table V)",
-    "dgcan_sum": "RGB-D-Sum (Table V)",
-    "dgcan_concat": "RGB-D-Concat (Table V)",
-    "dgcan_cls": "Classification (Table IV)",
-    "dgcan_center": "Center (Table IV)",
-    "ggcnn2": "GG-CNN2 (Table II)",
-    "grconvnet": "GR-ConvNet (Table II)",
-    "chu": "Chu et al. (Table II)",
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of the benchmark: a recipe, trained per seed (or another row's weights, predicted
+    with the collision filter)."""
+
+    key: str
+    label: str
+    recipe: str
+    paper: str
+    #: Predict the weights of this row (no training) with the collision filter.
+    cd_of: str | None = None
+
+
+ROWS: tuple[Row, ...] = (
+    Row("dgcan", "DGCAN (cpu)", "cpu_dgcan", "DGCAN (Table II)"),
+    Row("dgcan_cd", "DGCAN-CD (cpu)", "cpu_dgcan", "DGCAN-CD (Table II)", cd_of="dgcan"),
+    Row("rgb", "RGB", "cpu_dgcan_rgb", "RGB (Table V)"),
+    Row("rgd", "RGD", "cpu_dgcan_rgd", "RGD (Table V)"),
+    Row("sum", "RGB-D-Sum", "cpu_dgcan_sum", "RGB-D-Sum (Table V)"),
+    Row("concat", "RGB-D-Concat", "cpu_dgcan_concat", "RGB-D-Concat (Table V)"),
+    Row("center", "Center", "cpu_dgcan_center", "Center (Table IV)"),
+    Row("cls", "Classification", "cpu_dgcan_cls", "Classification (Table IV)"),
+    Row("ggcnn2", "GG-CNN2", "cpu_ggcnn2", "GG-CNN2 (Table II)"),
+    Row("grconvnet", "GR-ConvNet", "cpu_grconvnet", "GR-ConvNet (Table II)"),
+    Row("chu", "Chu et al.", "cpu_chu", "Chu et al. (Table II)"),
+)
+ROW_BY_KEY = {row.key: row for row in ROWS}
+
+#: The paper's claims, as chains of row keys from best to worst.
+ORDERINGS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("Table II: DGCAN > Chu > GG-CNN2 > GR-ConvNet", ("dgcan", "chu", "ggcnn2", "grconvnet")),
+    ("Table II: DGCAN-CD > DGCAN", ("dgcan_cd", "dgcan")),
+    ("Table IV: Regression > Classification > Center", ("dgcan", "cls", "center")),
+    ("Table V: LCA > Concat > Sum > RGD > RGB", ("dgcan", "concat", "sum", "rgd", "rgb")),
+)
+
+
+@dataclass(frozen=True)
+class Benchmark:
+    """A named benchmark: how its data is made, which scenes train and which test."""
+
+    name: str
+    synth: tuple[str, ...]
+    train_scenes: str
+    test_scenes: str
+    camera: str = "realsense"
+
+
+BENCHMARKS = {
+    "cpu-v1": Benchmark(
+        name="cpu-v1",
+        synth=("--scenes", "0-39,100-103", "--views", "24", "--objects-per-scene", "5", "--num-objects", "10",
+               "--label-density", "small", "--camera", "realsense", "--seed", "13"),
+        train_scenes="0-39",
+        test_scenes="100-103",
+    ),
 }
-SPLITS = ("test_seen", "test_similar", "test_novel")
+
+#: Every unit trains with these (the benchmark's camera and scenes come on top).
+COMMON_OVERRIDES = ("data.num_workers=0",)
 
 
-def paper_row(name: str) -> str | None:
-    return PAPER_ROW.get(name.removeprefix("cpu_"))
+def cli() -> list[str]:
+    """The ``graspnet-planar`` command of this interpreter's environment."""
+    return [sys.executable, "-m", "graspnet_planar"]
 
 
-def fmt(value: float | None) -> str:
-    return "" if value is None else f"{value:.2f}"
+def shown(cmd: list[str]) -> str:
+    text = shlex.join(cmd)
+    return text.replace(shlex.join(cli()), "graspnet-planar", 1)
+
+
+def write_json(path: Path, data: Any) -> None:
+    from graspnet_planar.fileio import write_text_atomic
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(path, json.dumps(data, indent=1) + "\n")
+
+
+def read_json(path: Path) -> Any:
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+# -- stages ------------------------------------------------------------------------------------------
+
+
+def make_data(bench: Benchmark, out: Path, jobs: int) -> tuple[Path, Path, list[str]]:
+    """Synthesize and build the benchmark under ``out`` unless done; returns (root, shards, commands)."""
+    root, shards = out / "graspnet", out / "shards"
+    synth = [*cli(), "synth", str(root), *bench.synth, "-j", str(jobs)]
+    build = [*cli(), "build", str(root), "--camera", bench.camera, "--scenes",
+             f"{bench.train_scenes},{bench.test_scenes}", "--out", str(shards), "-j", str(jobs)]  # fmt: skip
+    commands = [shown(synth), shown(build)]
+    done = out / "data.json"
+    if done.is_file() and read_json(done).get("commands") == commands:
+        return root, shards, commands
+    for cmd, marker in ((synth, root / ".synth-done"), (build, shards / "manifest.json")):
+        if marker.exists():
+            continue
+        print(f"$ {shown(cmd)}", flush=True)
+        subprocess.run(cmd, check=True)
+        if cmd is synth:
+            marker.touch()
+    write_json(done, {"commands": commands})
+    return root, shards, commands
+
+
+def dataset_summary(shards: Path, camera: str, train: list[int], test: list[int]) -> dict[str, Any]:
+    from graspnet_planar.shards import ShardReader, read_manifest
+
+    counts = {"train": {"scenes": 0, "views": 0, "labels": 0}, "test_seen": {"scenes": 0, "views": 0, "labels": 0}}
+    for entry in read_manifest(shards)["shards"]:
+        scene = int(entry["scene"])
+        part = "train" if scene in train else "test_seen" if scene in test else None
+        if entry["camera"] != camera or part is None:
+            continue
+        counts[part]["scenes"] += 1
+        with ShardReader(shards / entry["file"]) as reader:
+            for view in reader:
+                counts[part]["views"] += 1
+                counts[part]["labels"] += len(view.grasps)
+    return counts
+
+
+def score(root: Path, pred: Path, camera: str, scenes: list[int], jobs: int) -> dict[str, Any]:
+    from benchmark.protocol import GRASPNET_PLANAR_V1
+    from benchmark.score import score_submission
+    from graspnet_planar.executors import make_executor
+
+    with make_executor("local", jobs=jobs) as pool:
+        report = score_submission(root, pred, camera=camera, scenes=scenes, split="custom",
+                                  protocol=GRASPNET_PLANAR_V1, executor=pool)  # fmt: skip
+    res = report["results"]
+    return {"AP": 100 * res["AP"], "AP0.8": 100 * res["AP0.8"], "AP0.4": 100 * res["AP0.4"], "views": res["views"]}
+
+
+def label_bound(out: Path, root: Path, shards: Path, camera: str, test: list[int], jobs: int) -> dict[str, Any]:
+    from benchmark.label_submission import write_label_submission
+
+    path = out / "results" / "labels.json"
+    if path.is_file():
+        return dict(read_json(path))
+    pred = write_label_submission(shards, out / "predictions" / "labels", camera=camera, scenes=test, overwrite=True)
+    result = score(root, pred, camera, test, jobs)
+    write_json(path, result)
+    return result
+
+
+def unit_config(row: Row, seed: int, overrides: list[str], bench: Benchmark, train: str) -> Any:
+    from model_zoo.config import load_zoo_config
+
+    return load_zoo_config(row.recipe, [*COMMON_OVERRIDES, f"data.cameras=['{bench.camera}']",
+                                        f"data.train_scenes='{train}'", f"train.seed={seed}",
+                                        "train.device='cpu'", *overrides])  # fmt: skip
+
+
+def loss_curve(run: Path) -> list[list[float]]:
+    from model_zoo.train import METRICS_NAME
+
+    curve = []
+    for line in (run / METRICS_NAME).read_text(encoding="utf-8").splitlines():
+        metric = json.loads(line)
+        curve.append([int(metric["step"]), float(metric["loss"])])
+    return curve
+
+
+def flattened(curve: list[list[float]], tolerance: float = 0.05) -> bool | None:
+    """Whether the mean loss of the last fifth of the run is within ``tolerance`` (relative) of the
+    fifth before it; ``None`` when the curve is too short to say."""
+    losses = [loss for _, loss in curve]
+    n = len(losses) // 5
+    if n < 2:
+        return None
+    last, before = sum(losses[-n:]) / n, sum(losses[-2 * n : -n]) / n
+    return bool(abs(before - last) <= tolerance * abs(before))
+
+
+def run_unit(row: Row, seed: int, ctx: dict[str, Any]) -> dict[str, Any]:
+    """Train (or reuse) and score one row at one seed; the stored result."""
+    from model_zoo.config import recipe_hash
+    from model_zoo.predict import predict_shards
+    from model_zoo.train import FINAL_NAME, latest_checkpoint, train
+
+    out, bench = ctx["out"], ctx["bench"]
+    source = ROW_BY_KEY[row.cd_of] if row.cd_of else row
+    config = unit_config(source, seed, ctx["overrides"], bench, ctx["train"])
+    run = out / "runs" / source.recipe / f"seed{seed}"
+    t0 = time.perf_counter()
+    timing = run / "seconds.json"
+    if not (run / FINAL_NAME).is_file():
+        resumed = latest_checkpoint(run) is not None
+        print(f"{row.key} seed {seed}: training {config.name} (recipe {recipe_hash(config)}) -> {run}", flush=True)
+        train(config, out=run, shards=ctx["shards"], resume=resumed)
+        # a resumed run counts only its last part: the parts before it were cut off
+        write_json(timing, {"train_seconds": time.perf_counter() - t0, "resumed": resumed})
+    weights = run / FINAL_NAME
+    trained = read_json(timing) if timing.is_file() else {"train_seconds": None, "resumed": None}
+    pred = out / "predictions" / row.key / f"seed{seed}"
+    t1 = time.perf_counter()
+    predict_shards(weights, ctx["shards"], pred, camera=bench.camera, scenes=ctx["test"], root=ctx["root"],
+                   collision_filter=row.cd_of is not None, device="cpu", overwrite=True,
+                   method=f"{row.label} seed {seed}", progress=False)  # fmt: skip
+    scored = score(ctx["root"], pred, bench.camera, ctx["test"], ctx["jobs"])
+    curve = loss_curve(run)
+    return {
+        "recipe": source.recipe,
+        "recipe_hash": recipe_hash(config),
+        "seed": seed,
+        **scored,
+        "iterations": config.train.max_iters,
+        "train_seconds": trained["train_seconds"],
+        "train_resumed": trained["resumed"],
+        "predict_score_seconds": time.perf_counter() - t1,
+        "loss_curve": curve,
+        "loss_flattened": flattened(curve),
+    }
+
+
+def run_untrained(row: Row, ctx: dict[str, Any]) -> dict[str, Any]:
+    """Score the recipe's initial weights (seed 0): what the row reaches without learning."""
+    import torch
+
+    from model_zoo.checkpoint import Checkpoint, save_checkpoint
+    from model_zoo.config import recipe_hash
+    from model_zoo.predict import predict_shards
+    from model_zoo.registry import build_model
+
+    source = ROW_BY_KEY[row.cd_of] if row.cd_of else row
+    config = unit_config(source, 0, ctx["overrides"], ctx["bench"], ctx["train"])
+    torch.manual_seed(config.train.seed)
+    model = build_model(config)
+    weights = ctx["out"] / "runs" / source.recipe / "untrained.pt"
+    save_checkpoint(weights, Checkpoint(model={k: v.detach().cpu() for k, v in model.state_dict().items()},
+                                        config=config.to_dict(), config_hash=recipe_hash(config), step=0))  # fmt: skip
+    pred = ctx["out"] / "predictions" / row.key / "untrained"
+    predict_shards(weights, ctx["shards"], pred, camera=ctx["bench"].camera, scenes=ctx["test"], root=ctx["root"],
+                   collision_filter=row.cd_of is not None, device="cpu", overwrite=True,
+                   method=f"{row.label} untrained", progress=False)  # fmt: skip
+    scored = score(ctx["root"], pred, ctx["bench"].camera, ctx["test"], ctx["jobs"])
+    return {"recipe_hash": recipe_hash(config), **scored}
+
+
+# -- report --------------------------------------------------------------------------------------------
+
+
+def collect(out: Path, rows: list[Row], seeds: list[int]) -> list[dict[str, Any]]:
+    collected = []
+    for row in rows:
+        units = [read_json(p) for s in seeds if (p := out / "results" / row.key / f"seed{s}.json").is_file()]
+        untrained = out / "results" / row.key / "untrained.json"
+        paper = PAPER_AP.get(row.paper, {}).get("realsense")
+        collected.append({
+            "row": row.label,
+            "key": row.key,
+            "recipe": row.recipe + (" + collision filter" if row.cd_of else ""),
+            "paper_row": row.paper,
+            "paper_AP": paper[0] if paper else None,
+            "seeds": [u["seed"] for u in units],
+            "AP": [u["AP"] for u in units],
+            "AP0.8": [u["AP0.8"] for u in units],
+            "AP0.4": [u["AP0.4"] for u in units],
+            "untrained_AP": read_json(untrained)["AP"] if untrained.is_file() else None,
+            "iterations": units[0]["iterations"] if units else None,
+            "train_seconds": [u["train_seconds"] for u in units],
+            "loss_flattened": [u["loss_flattened"] for u in units],
+        })  # fmt: skip
+    return collected
+
+
+def mean(values: list[float]) -> float:
+    return sum(values) / len(values)
+
+
+def reading(rows: list[dict[str, Any]]) -> list[str]:
+    """Which of the paper's orderings hold here, pair by pair, and whether the seeds separate them."""
+    by_key = {r["key"]: r for r in rows if len(r["AP"]) >= 1}
+    lines = []
+    for title, chain in ORDERINGS:
+        pairs = []
+        for better, worse in itertools.pairwise(chain):
+            a, b = by_key.get(better), by_key.get(worse)
+            if a is None or b is None:
+                pairs.append(f"{ROW_BY_KEY[better].label} vs {ROW_BY_KEY[worse].label}: not measured yet")
+                continue
+            holds = mean(a["AP"]) > mean(b["AP"])
+            apart = min(a["AP"]) > max(b["AP"]) if holds else max(a["AP"]) < min(b["AP"])
+            seeded = len(a["AP"]) > 1 and len(b["AP"]) > 1
+            spread = ", every seed agrees" if apart and seeded else ", within the seeds' spread"
+            verdict = ("holds" if holds else "reversed") + spread
+            pairs.append(f"{a['row']} {mean(a['AP']):.2f} vs {b['row']} {mean(b['AP']):.2f}: {verdict}")
+        lines.append(f"- **{title}** — " + "; ".join(pairs) + ".")
+    return lines
+
+
+def plot_curves(path: Path, title: str, curves: dict[str, list[list[float]]]) -> None:
+    """A line plot of loss against iteration (PIL; one line per seed, moving average of 5 points)."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    width, height, margin = 640, 400, 60
+    image = Image.new("RGB", (width, height), "white")
+    draw = ImageDraw.Draw(image)
+    font = ImageFont.load_default()
+    points = [(s, v) for c in curves.values() for s, v in c if math.isfinite(v)]
+    if not points:
+        return
+    x_max = max(s for s, _ in points) or 1
+    y_min, y_max = min(v for _, v in points), max(v for _, v in points)
+    y_max = y_max if y_max > y_min else y_min + 1
+
+    def xy(step: float, value: float) -> tuple[float, float]:
+        return (margin + (width - 2 * margin) * step / x_max,
+                height - margin - (height - 2 * margin) * (value - y_min) / (y_max - y_min))  # fmt: skip
+
+    draw.rectangle([margin, margin, width - margin, height - margin], outline="black")
+    for i in range(5):
+        value = y_min + (y_max - y_min) * i / 4
+        _, y = xy(0, value)
+        draw.text((4, y - 6), f"{value:.2f}", fill="black", font=font)
+        step = x_max * i / 4
+        x, _ = xy(step, y_min)
+        draw.text((x - 10, height - margin + 6), f"{step:.0f}", fill="black", font=font)
+    draw.text((margin, 20), title, fill="black", font=font)
+    draw.text((width // 2 - 20, height - 20), "iteration", fill="black", font=font)
+    draw.text((4, margin - 20), "loss", fill="black", font=font)
+    colours = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd", "#ff7f0e"]
+    for i, (name, curve) in enumerate(sorted(curves.items())):
+        values = [v for _, v in curve]
+        smooth = [mean(values[max(0, j - 4) : j + 1]) for j in range(len(values))]
+        line = [xy(s, v) for (s, _), v in zip(curve, smooth, strict=True)]
+        colour = colours[i % len(colours)]
+        if len(line) > 1:
+            draw.line(line, fill=colour, width=2)
+        draw.text((width - margin - 90, margin + 8 + 14 * i), name, fill=colour, font=font)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    image.save(path)
+
+
+def write_report(out: Path, docs: Path, meta: dict[str, Any], rows: list[Row], seeds: list[int]) -> dict[str, Any]:
+    collected = collect(out, rows, seeds)
+    data = {
+        "benchmark": meta["benchmark"],
+        "label_upper_bound": meta["label_upper_bound"],
+        "machine": machine(),
+        "date": str(datetime.date.today()),
+        "rows": collected,
+    }
+    results = docs / "results"
+    write_json(results / "cpu-benchmark.json", data)
+    for row in rows:
+        if row.cd_of:
+            continue
+        curves = {}
+        for s in seeds:
+            unit = out / "results" / row.key / f"seed{s}.json"
+            if unit.is_file():
+                curves[f"seed {s}"] = read_json(unit)["loss_curve"]
+        if curves:
+            plot_curves(results / f"loss-{row.key}.png", f"{row.label} ({row.recipe}): training loss", curves)
+    picture = None
+    for key in ("dgcan", *[r.key for r in rows]):
+        if (out / "results" / key / f"seed{seeds[0]}.json").is_file():
+            from graspnet_planar.shards import ShardReader, shard_name
+            from model_zoo.demo import draw_predictions_beside_labels
+
+            camera, scene = meta["bench"].camera, meta["test_scenes"][0]
+            with ShardReader(meta["shards"] / shard_name(scene, camera)) as reader:
+                view = next(iter(reader)).view
+            pred = out / "predictions" / key / f"seed{seeds[0]}"
+            image = draw_predictions_beside_labels(pred, meta["shards"], scene, camera, view)
+            image.save(results / "predictions.png")  # type: ignore[attr-defined]
+            picture = (key, scene, view)
+            break
+    (docs / "results.md").write_text(render_markdown(data, meta, picture, seeds), encoding="utf-8")
+    return data
+
+
+def span(values: list[float]) -> str:
+    if not values:
+        return "—"
+    if len(values) == 1:
+        return f"{values[0]:.2f} (1 seed)"
+    return f"{mean(values):.2f} ({min(values):.2f}–{max(values):.2f})"
+
+
+def number(value: float | None, digits: int = 2) -> str:
+    return "—" if value is None else f"{value:.{digits}f}"
+
+
+def render_markdown(data: dict[str, Any], meta: dict[str, Any], picture: tuple[str, int, int] | None,
+                    seeds: list[int]) -> str:  # fmt: skip
+    bound = data["label_upper_bound"]["AP"]
+    bench = data["benchmark"]
+    lines = [
+        "# Model zoo results: the CPU ranking benchmark",
+        "",
+        "Generated by `benchmarks/zoo_results.py` from `docs/results/cpu-benchmark.json`; do not edit by hand.",
+        "",
+        f"{data['machine']}; {data['date']}; benchmark `{bench['name']}`, camera {bench['camera']}, "
+        f"protocol graspnet-planar-v1 (AP in percent, test-seen scenes {bench['test_scenes']}).",
+        "",
+        "## Reproduce",
+        "",
+        "```sh",
+        f"python benchmarks/zoo_results.py --out {meta['out_shown']} --benchmark {bench['name']} "
+        f"--seeds {' '.join(map(str, seeds))}" + "".join(f" --set {o}" for o in meta["overrides"]),
+        "```",
+        "",
+        "which runs (when its data is missing):",
+        "",
+        "```sh",
+        *bench["commands"],
+        "```",
+        "",
+        f"Data: {bench['train']['scenes']} training scenes ({bench['train']['views']} views, "
+        f"{bench['train']['labels']:,} labels), {bench['test_seen']['scenes']} test-seen scenes "
+        f"({bench['test_seen']['views']} views, {bench['test_seen']['labels']:,} labels).",
+        "",
+        "## Results",
+        "",
+        f"Label upper bound (the test labels as predictions): **{bound:.2f} AP**; one third of it: {bound / 3:.2f}.",
+        "",
+        "| row | recipe | AP mean (min–max) | AP0.8 | AP0.4 | untrained AP | seeds | iterations | "
+        "loss flattened | train s (mean) | paper AP (seen) | paper row |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---|",
+    ]
+    for r in data["rows"]:
+        train_s = [t for t in r["train_seconds"] if t is not None]
+        flat = ", ".join("yes" if f else "no" if f is not None else "?" for f in r["loss_flattened"]) or "—"
+        lines.append(
+            f"| {r['row']} | `{r['recipe']}` | {span(r['AP'])} | {span(r['AP0.8'])} | {span(r['AP0.4'])} | "
+            f"{number(r['untrained_AP'])} | {len(r['AP'])} | {r['iterations'] or '—'} | {flat} | "
+            f"{number(mean(train_s) if train_s else None, 0)} | {number(r['paper_AP'])} | {r['paper_row']} |"
+        )
+    lines += ["", "## Loss curves", ""]
+    for r in data["rows"]:
+        if r["AP"] and "collision filter" not in r["recipe"]:
+            lines.append(f"![{r['row']} loss](results/loss-{r['key']}.png)")
+    if picture:
+        lines += ["", "## Predictions beside labels", "",
+                  f"`{picture[0]}` seed {seeds[0]}, scene {picture[1]} view {picture[2]}: the best 50 predictions "
+                  "(left) and labels (right), coloured by score.", "",
+                  "![predictions](results/predictions.png)"]  # fmt: skip
+    lines += ["", "## Reading", "", *reading(data["rows"]), ""]
+    missing = [r["row"] for r in data["rows"] if len(r["AP"]) < len(seeds)]
+    if missing:
+        pending = ", ".join(missing)
+        lines += [f"Not yet measured with every seed: {pending} (the benchmark runs in resumable parts).", ""]
+    dgcan = next((r for r in data["rows"] if r["key"] == "dgcan" and r["AP"]), None)
+    if dgcan:
+        reached = mean(dgcan["AP"]) >= bound / 3
+        lines += [f"DGCAN (cpu) mean AP {mean(dgcan['AP']):.2f} against one third of the label bound "
+                  f"{bound / 3:.2f}: {'reached' if reached else 'not reached'}.", ""]  # fmt: skip
+    return "\n".join(lines)
+
+
+# -- main ------------------------------------------------------------------------------------------------
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--shards", type=Path, required=True)
-    parser.add_argument("--root", type=Path, required=True, help="the GraspNet tree the shards were built from")
-    parser.add_argument("--out", type=Path, default=Path("runs/zoo_results"))
-    parser.add_argument("--recipes", nargs="+", default=["cpu_dgcan", "cpu_dgcan_rgb", "cpu_dgcan_concat",
-                                                         "cpu_dgcan_center"])  # fmt: skip
-    parser.add_argument(
-        "--cd", nargs="*", default=["cpu_dgcan"], help="recipes also predicted with the collision filter"
-    )
-    parser.add_argument("--camera", choices=["realsense", "kinect"], default="realsense")
-    parser.add_argument("--scenes", default=None, help="test scenes (default: the shards' scenes 100-189)")
+    parser.add_argument("--out", type=Path, default=Path("runs/cpu-benchmark"))
+    parser.add_argument("--benchmark", choices=sorted(BENCHMARKS), default="cpu-v1")
+    parser.add_argument("--root", type=Path, help="an existing GraspNet tree instead of the benchmark's")
+    parser.add_argument("--shards", type=Path, help="its shard folder (with --root)")
+    parser.add_argument("--train-scenes", help="with --root: training scenes (default: the benchmark's)")
+    parser.add_argument("--test-scenes", help="with --root: test scenes (default: the benchmark's)")
+    parser.add_argument("--rows", nargs="+", choices=[r.key for r in ROWS], default=[r.key for r in ROWS])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="recipe override applied to every recipe (repeatable)")  # fmt: skip
-    parser.add_argument("--jobs", type=int, default=1, help="scenes scored in parallel")
-    parser.add_argument("--device", default="auto")
+                        help="recipe override applied to every row (repeatable; part of the recipe hash)")  # fmt: skip
+    parser.add_argument("--max-minutes", type=float, default=None, help="stop after the unit that crosses this")
+    parser.add_argument("--report", action="store_true", help="only write the report from stored units")
+    parser.add_argument("--docs", type=Path, default=Path("docs"), help="where results.md and results/ go")
+    parser.add_argument("--jobs", type=int, default=1, help="processes for synth/build and scoring")
     args = parser.parse_args()
 
-    from benchmark.protocol import GRASPNET_PLANAR_V1
-    from benchmark.report import table_ii, write_report
-    from benchmark.score import score_submission
-    from graspnet_planar.executors import make_executor
     from graspnet_planar.ranges import format_id_ranges, parse_id_ranges
-    from model_zoo.config import load_zoo_config, recipe_hash
-    from model_zoo.predict import predict_shards, shard_scenes
-    from model_zoo.train import FINAL_NAME, latest_checkpoint, train
 
-    available = shard_scenes(args.shards).get(args.camera, [])
-    if args.scenes is not None:
-        scenes = parse_id_ranges(args.scenes, what="--scenes")
+    bench = BENCHMARKS[args.benchmark]
+    out: Path = args.out
+    if args.root is not None:
+        if args.shards is None:
+            parser.error("--root needs --shards")
+        root, shards, commands = args.root, args.shards, ["(an existing tree: --root/--shards)"]
     else:
-        scenes = [s for s in available if 100 <= s < 190]
-    if not scenes:
-        print(f"error: {args.shards} has no {args.camera} test scenes (100-189); pass --scenes", file=sys.stderr)
-        return 2
-    overrides = [*args.overrides, f"data.cameras=['{args.camera}']", f"train.device='{args.device}'"]
-    reports: list[dict[str, Any]] = []
-    rows: list[tuple[str, str, dict[str, Any], float, float]] = []
-    for name in args.recipes:
-        cfg = load_zoo_config(name, overrides)
-        run = args.out / "runs" / name
-        t0 = time.perf_counter()
-        if (run / FINAL_NAME).is_file():
-            print(f"{name}: reusing {run / FINAL_NAME}")
-            weights = run / FINAL_NAME
-        else:
-            print(f"{name}: training (recipe {recipe_hash(cfg)}) -> {run}")
-            weights = train(cfg, out=run, shards=args.shards, resume=latest_checkpoint(run) is not None).weights
-        train_s = time.perf_counter() - t0
-        for collision_filter in [False, True] if name in args.cd else [False]:
-            label = f"{name}_cd" if collision_filter else name
-            pred = args.out / "predictions" / label
-            t1 = time.perf_counter()
-            predict_shards(weights, args.shards, pred, camera=args.camera, scenes=scenes, root=args.root,
-                           collision_filter=collision_filter, device=args.device, overwrite=True,
-                           method=label)  # fmt: skip
-            with make_executor("local", jobs=args.jobs) as pool:
-                report = score_submission(args.root, pred, camera=args.camera, scenes=scenes, split="custom",
-                                          protocol=GRASPNET_PLANAR_V1, executor=pool)  # fmt: skip
-            (args.out / "reports").mkdir(parents=True, exist_ok=True)
-            write_report(args.out / "reports" / f"{label}.json", report)
-            reports.append(report)
-            rows.append((label, cfg.model.name, report, train_s, time.perf_counter() - t1))
-            res = report["results"]
-            print(f"{label}: AP {100 * res['AP']:.2f} over {res['views']} views")
+        root, shards, commands = make_data(bench, out, args.jobs)
+    train_ids = parse_id_ranges(args.train_scenes or bench.train_scenes, what="--train-scenes")
+    test_ids = parse_id_ranges(args.test_scenes or bench.test_scenes, what="--test-scenes")
+    train_text = format_id_ranges(train_ids)
+    print("benchmark data:", *commands, sep="\n  ", flush=True)
+    summary = out / "results" / "dataset.json"
+    if not summary.is_file():
+        write_json(summary, dataset_summary(shards, bench.camera, train_ids, test_ids))
+    counts = read_json(summary)
+    bound = label_bound(out, root, shards, bench.camera, test_ids, args.jobs)
+    print(f"label upper bound: AP {bound['AP']:.2f}", flush=True)
 
-    cols = [s for s in SPLITS if any(s in r["results"]["by_split"] for r in reports)]
-    lines = [
-        f"# Model zoo results on {args.shards}",
-        "",
-        f"{machine()}; {datetime.date.today()}; camera {args.camera}; test scenes {format_id_ranges(scenes)}; "
-        f"protocol {GRASPNET_PLANAR_V1.name}; overrides {overrides}.",
-        "",
-        "| recipe | model | "
-        + " | ".join(f"{s} AP" for s in cols)
-        + " | paper row | "
-        + " | ".join(f"paper {s} AP" for s in cols)
-        + " | train s | predict+score s |",
-        "|---|---|" + "---|" * len(cols) + "---|" + "---|" * len(cols) + "---|---|",
-    ]
-    for label, model, report, train_s, score_s in rows:
-        by_split = report["results"]["by_split"]
-        ours = [fmt(100 * by_split[s]["AP"]) if s in by_split else "" for s in cols]
-        row = paper_row(label)
-        paper = PAPER_AP.get(row or "", {}).get(args.camera)
-        theirs = [fmt(paper[SPLITS.index(s)]) if paper else "" for s in cols]
-        lines.append(f"| {label} | {model} | " + " | ".join(ours) + f" | {row or '-'} | " + " | ".join(theirs)
-                     + f" | {train_s:.0f} | {score_s:.0f} |")  # fmt: skip
-    lines += ["", "```", table_ii(reports), "```", ""]
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.md").write_text("\n".join(lines))
-    print("\n".join(lines))
-    print(f"wrote {args.out / 'results.md'}")
+    rows = [ROW_BY_KEY[k] for k in args.rows]
+    # cd rows need their source row's weights: train those first
+    ordered = sorted(rows, key=lambda r: r.cd_of is not None)
+    ctx: dict[str, Any] = {
+        "out": out, "bench": bench, "root": root, "shards": shards, "train": train_text, "test": test_ids,
+        "overrides": args.overrides, "jobs": args.jobs,
+    }  # fmt: skip
+    t_start = time.perf_counter()
+    stopped, units = False, 0
+    if not args.report:
+        for row in ordered:
+            for seed in [None, *args.seeds]:
+                path = out / "results" / row.key / ("untrained.json" if seed is None else f"seed{seed}.json")
+                if path.is_file():
+                    continue
+                over = args.max_minutes is not None and time.perf_counter() - t_start > 60 * args.max_minutes
+                if over and units:  # every call does at least one unit
+                    stopped = True
+                    break
+                t0 = time.perf_counter()
+                result = run_untrained(row, ctx) if seed is None else run_unit(row, seed, ctx)
+                write_json(path, result)
+                units += 1
+                what = "untrained" if seed is None else f"seed {seed}"
+                print(f"{row.key} {what}: AP {result['AP']:.2f} ({time.perf_counter() - t0:.0f} s)", flush=True)
+            if stopped:
+                break
+    meta = {
+        "benchmark": {"name": bench.name, "camera": bench.camera, "commands": commands,
+                      "train_scenes": train_text, "test_scenes": format_id_ranges(test_ids), **counts},
+        "label_upper_bound": bound,
+        "bench": bench,
+        "shards": shards,
+        "test_scenes": test_ids,
+        "overrides": args.overrides,
+        "out_shown": os.path.relpath(out) if not out.is_absolute() else str(out),
+    }
+    write_report(out, args.docs, meta, rows, args.seeds)
+    print(f"wrote {args.docs / 'results.md'} and {args.docs / 'results' / 'cpu-benchmark.json'}")
+    if stopped:
+        print(f"stopped after {args.max_minutes} minutes; run the same command again to go on")
     return 0
 
 

@@ -1,0 +1,57 @@
+"""The CPU ranking benchmark's command (``benchmarks/zoo_results.py``) end to end on the tiny tree:
+two seeds of one row trained for a few iterations, the untrained row, the label bound, the JSON
+schema docs/results/cpu-benchmark.json promises, the generated markdown and plots, and resuming
+(a stored unit is not run again; ``--max-minutes`` stops after a unit)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "zoo_results.py"
+TINY = ["--set", "data.scale=0.125", "--set", "train.max_iters=4", "--set", "train.log_every=1",
+        "--set", "train.warmup_iters=0", "--set", "train.lr_steps=[]", "--set", "train.batch_size=2"]  # fmt: skip
+
+
+def run(tiny_tree: Path, tiny_shards: Path, out: Path, docs: Path, *extra: str) -> str:
+    cmd = [sys.executable, str(SCRIPT), "--root", str(tiny_tree), "--shards", str(tiny_shards), "--out", str(out),
+           "--docs", str(docs), "--train-scenes", "0", "--test-scenes", "1", "--rows", "ggcnn2",
+           *TINY, *extra]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert done.returncode == 0, done.stdout + done.stderr
+    return done.stdout
+
+
+def test_zoo_results_writes_the_schema_and_resumes(tiny_tree: Path, tiny_shards: Path, tmp_path: Path) -> None:
+    out, docs = tmp_path / "run", tmp_path / "docs"
+    first = run(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "1", "--max-minutes", "0")
+    assert "stopped after" in first  # one unit (the untrained row), then the budget stops it
+    assert (out / "results" / "ggcnn2" / "untrained.json").is_file()
+    assert not (out / "results" / "ggcnn2" / "seed0.json").exists()
+
+    second = run(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "1")
+    assert "untrained" not in second.split("label upper bound")[1].split("wrote")[0]  # stored: not run again
+    assert second.count("training") == 2
+
+    data = json.loads((docs / "results" / "cpu-benchmark.json").read_text())
+    assert set(data) >= {"benchmark", "label_upper_bound", "rows"}
+    assert data["benchmark"]["test_seen"]["views"] > 0 and data["benchmark"]["train"]["labels"] > 0
+    assert data["benchmark"]["commands"]
+    assert data["label_upper_bound"]["AP"] > 0
+    (row,) = data["rows"]
+    assert row["recipe"] == "cpu_ggcnn2" and row["seeds"] == [0, 1] and row["iterations"] == 4
+    for key in ("AP", "AP0.8", "AP0.4", "train_seconds"):
+        assert len(row[key]) == 2, key
+    assert all(0 <= ap <= 100 for ap in row["AP"])
+    assert row["untrained_AP"] is not None
+    assert (docs / "results" / "loss-ggcnn2.png").stat().st_size > 1000
+    assert (docs / "results" / "predictions.png").stat().st_size > 1000
+    markdown = (docs / "results.md").read_text()
+    assert "| GG-CNN2 | `cpu_ggcnn2` |" in markdown and "27.45" in markdown  # ours beside the paper's
+    assert "## Reading" in markdown and "Table II" in markdown
+
+    third = run(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "1")
+    assert "training" not in third  # everything stored
