@@ -108,16 +108,22 @@ bench.add_command(validate_command)
 @click.option("--scheduler", default=None, help="Dask scheduler address (default: a LocalCluster on 127.0.0.1).")
 @click.option("--explain", "explain_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Also write a Foxglove file: each scored view with the grasps coloured by verdict.")  # fmt: skip
+@click.option("--cache-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Keep parsed SDF grids here between runs (default: $GRASPNET_PLANAR_CACHE_DIR or "
+                   "~/.cache/graspnet-planar).")  # fmt: skip
+@click.option("--no-cache", is_flag=True, help="Parse the text SDF files every time; write no cache.")
 @click.option("--explain-shards", type=click.Path(exists=True, file_okay=False, path_type=Path), default=None,
               help="Shard folder whose labels --explain draws beside the submission.")  # fmt: skip
 def score_command(root: Path, camera: str, split: str | None, scenes: str | None, pred: Path, protocol_name: str,
                   json_path: Path | None, jobs: int, executor: str, scheduler: str | None,
-                  explain_path: Path | None, explain_shards: Path | None) -> None:  # fmt: skip
+                  explain_path: Path | None, cache_dir: Path | None, no_cache: bool,
+                  explain_shards: Path | None) -> None:  # fmt: skip
     """Validate and score a submission with the GraspNet AP protocol; print Table II, write the report."""
     from tqdm import tqdm
 
     from benchmark.report import table_ii, write_report
     from benchmark.score import score_submission
+    from graspnet_planar.cache import ArrayCache, default_cache
     from graspnet_planar.errors import SubmissionError
     from graspnet_planar.executors import make_executor
     from graspnet_planar.ranges import parse_id_ranges
@@ -128,13 +134,16 @@ def score_command(root: Path, camera: str, split: str | None, scenes: str | None
         raise click.UsageError("--split custom needs --scenes")
     ids = parse_id_ranges(scenes, what="--scenes") if scenes is not None and split == "custom" else scene_ids(split)
     protocol = PROTOCOLS[protocol_name]
+    if no_cache and cache_dir is not None:
+        raise click.UsageError("--cache-dir and --no-cache exclude each other")
+    cache = None if no_cache else ArrayCache(cache_dir) if cache_dir is not None else default_cache()
     try:
         with (
             tqdm(total=len(ids), desc="scenes", unit="scene") as bar,
             make_executor(executor, jobs=jobs, scheduler=scheduler) as pool,
         ):
             report = score_submission(root, pred, camera=camera, scenes=ids, split=split, protocol=protocol,
-                                      executor=pool, on_scene=lambda _: bar.update())  # fmt: skip
+                                      executor=pool, on_scene=lambda _: bar.update(), cache=cache)  # fmt: skip
     except SubmissionError as exc:
         for problem in getattr(exc, "problems", []):
             click.echo(str(problem), err=True)

@@ -12,7 +12,7 @@ import os
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import Executor, as_completed
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -20,6 +20,7 @@ import numpy.typing as npt
 from benchmark.protocol import Protocol
 from benchmark.report import build_report
 from benchmark.submission import FORMATS, Submission, to_grasps6d, validate
+from graspnet_planar.cache import ArrayCache, default_cache
 from graspnet_planar.errors import SubmissionError
 from graspnet_planar.geometry.views import camera_tilt_deg
 from graspnet_planar.grasps import Grasps6D
@@ -55,13 +56,24 @@ def scene_view_grasps(
         yield view, rows, grasps
 
 
+CacheChoice = ArrayCache | None | Literal["default"]
+
+
+def _cache(cache: CacheChoice) -> ArrayCache | None:
+    return default_cache() if cache == "default" else cache
+
+
 def score_scene(
-    root: str, pred: str, scene: int, camera: str, protocol: Protocol
+    root: str, pred: str, scene: int, camera: str, protocol: Protocol, cache: CacheChoice = "default"
 ) -> dict[int, npt.NDArray[np.float64]]:
-    """P@k arrays ``{view: (top_k, n_mu)}`` of one scene (runs in a worker)."""
+    """P@k arrays ``{view: (top_k, n_mu)}`` of one scene (runs in a worker).
+
+    ``cache``: where parsed SDFs are kept (:mod:`graspnet_planar.cache`); ``"default"`` =
+    :func:`~graspnet_planar.cache.default_cache`, ``None`` = parse the text files.
+    """
     from benchmark.evaluate import SceneGroundTruth, evaluate_view
 
-    dataset = GraspNetDataset(Path(root))
+    dataset = GraspNetDataset(Path(root), cache=_cache(cache))
     gt = SceneGroundTruth.load(dataset, scene, camera, protocol)
     with Submission.open(pred) as submission:
         return {
@@ -80,8 +92,11 @@ def score_submission(
     protocol: Protocol,
     executor: Executor,
     on_scene: Callable[[int], None] | None = None,
+    cache: CacheChoice = "default",
 ) -> dict[str, Any]:
     """Validate, score every scene, and return the report JSON.
+
+    ``cache``: as :func:`score_scene` (resolved here, so workers use the caller's folder).
 
     Raises
     ------
@@ -99,7 +114,8 @@ def score_submission(
             raise error
         meta = {"sha256": submission.sha256, **{k: v for k, v in submission.meta.items() if k != "schema"}}
         warnings = [str(w) for w in problems.warnings]
-    futures = {executor.submit(score_scene, str(root), str(pred), s, camera, protocol): s for s in scenes}
+    resolved = _cache(cache)
+    futures = {executor.submit(score_scene, str(root), str(pred), s, camera, protocol, resolved): s for s in scenes}
     precision = {}
     for fut in as_completed(futures):
         precision[futures[fut]] = fut.result()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import tempfile
 from pathlib import Path
 from typing import IO
 
@@ -28,6 +29,8 @@ class AtomicFile:
 
     Readers see no file or the whole file, never a part (the MCAP writers of shards and Foxglove
     files write through it); :meth:`discard` removes the temporary file and leaves ``path`` untouched.
+    With ``unique_tmp`` the temporary file gets a unique name (``<name>.<random>.tmp``), for files
+    that several processes may write at once (cache entries): the last rename wins, whole.
 
     Raises
     ------
@@ -35,11 +38,16 @@ class AtomicFile:
         The temporary file cannot be created (names it).
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, unique_tmp: bool = False) -> None:
         self.path = Path(path)
         self.tmp_path = self.path.with_name(self.path.name + ".tmp")
         try:
-            self.file: IO[bytes] = open(self.tmp_path, "wb")
+            if unique_tmp:
+                fd, tmp = tempfile.mkstemp(prefix=self.path.name + ".", suffix=".tmp", dir=self.path.parent)
+                self.tmp_path = Path(tmp)
+                self.file: IO[bytes] = os.fdopen(fd, "wb")
+            else:
+                self.file = open(self.tmp_path, "wb")
         except OSError as exc:
             raise OutputError(f"{self.tmp_path}: cannot write ({exc.strerror or exc})") from exc
         self._committed = False

@@ -2,8 +2,20 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+
 import numpy as np
 import pytest
+
+# parsed-SDF cache of this test run: a fresh folder, never the user's ~/.cache (removed at the end)
+_CACHE_DIR = tempfile.mkdtemp(prefix="graspnet-planar-test-cache-")
+os.environ["GRASPNET_PLANAR_CACHE_DIR"] = _CACHE_DIR
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    shutil.rmtree(_CACHE_DIR, ignore_errors=True)
 
 
 @pytest.fixture

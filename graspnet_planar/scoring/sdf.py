@@ -91,6 +91,7 @@ import numpy as np
 import numpy.typing as npt
 
 from graspnet_planar.arrays import readonly
+from graspnet_planar.cache import ArrayCache
 from graspnet_planar.errors import GeometryError, GraspArrayError, NonFiniteError, SourceDataError
 from graspnet_planar.scoring.contacts import JawContacts
 
@@ -201,15 +202,13 @@ class SignedDistanceField:
             raise GeometryError(f"SDF resolution must be a positive finite number, got {resolution!r}")
         if not np.all(np.isfinite(origin)):
             raise NonFiniteError(f"SDF origin holds NaN or infinity: {origin.tolist()}")
-        finite = np.isfinite(values)
-        if not finite.all():
-            bad = np.argwhere(~finite)
+        if not (math.isfinite(values.min()) and math.isfinite(values.max())):  # NaN propagates through both
+            bad = np.argwhere(~np.isfinite(values))
             raise NonFiniteError(
                 f"SDF values hold {bad.shape[0]} NaN or infinite entries (first at node {bad[0].tolist()})"
             )
         threshold = resolution * _SURFACE_FACTOR
-        surface = np.argwhere(np.abs(values) < threshold)
-        if surface.shape[0] == 0:
+        if not (np.abs(values) < threshold).any():
             raise GeometryError(
                 f"SDF has no node in the surface band |value| < {threshold:.6g} m "
                 f"(values range {values.min():.6g} .. {values.max():.6g} m)"
@@ -250,15 +249,17 @@ class SignedDistanceField:
         threshold = self.surface_threshold
         surface = np.argwhere(np.abs(self.values) < threshold)  # C order, as np.where
         # cells whose 8 corners (with dex-net's zero beyond the last node) can interpolate into the band
-        lo = padded[:-1, :-1, :-1].copy()
-        hi = lo.copy()
-        for dx, dy, dz in _CORNERS[1:]:
-            corner = padded[dx : dx + nx, dy : dy + ny, dz : dz + nz]
-            np.minimum(lo, corner, out=lo)
-            np.maximum(hi, corner, out=hi)
-        active = np.argwhere((lo < threshold) & (hi > -threshold))
-        box_lo = active.min(axis=0).astype(np.float64)
-        box_hi = active.max(axis=0).astype(np.float64) + 1.0
+        # min / max over each cell's 2×2×2 corners, one axis at a time (the same values as 8-way)
+        lo = np.minimum(padded[:-1], padded[1:])
+        lo = np.minimum(lo[:, :-1], lo[:, 1:])
+        lo = np.minimum(lo[:, :, :-1], lo[:, :, 1:])
+        hi = np.maximum(padded[:-1], padded[1:])
+        hi = np.maximum(hi[:, :-1], hi[:, 1:])
+        hi = np.maximum(hi[:, :, :-1], hi[:, :, 1:])
+        active_mask = (lo < threshold) & (hi > -threshold)
+        axes_any = [np.flatnonzero(active_mask.any(axis=tuple(a for a in range(3) if a != i))) for i in range(3)]
+        box_lo = np.array([a[0] for a in axes_any], dtype=np.float64)
+        box_hi = np.array([a[-1] for a in axes_any], dtype=np.float64) + 1.0
         # outside the grid: value >= res·(grid distance to the surface-node box) + min surface value
         surface_min = float(self.values[tuple(surface.T)].min())
         reach = max(0.0, (threshold - surface_min) / self.resolution) + 1e-3
@@ -288,13 +289,16 @@ class SignedDistanceField:
 
     # ------------------------------------------------------------------ construction and files
     @classmethod
-    def read(cls, path: str | os.PathLike[str]) -> SignedDistanceField:
+    def read(cls, path: str | os.PathLike[str], *, cache: ArrayCache | None = None) -> SignedDistanceField:
         """Read a dex-net / SDFGen ``.sdf`` text file (GraspNet's ``textured.sdf``).
 
         Parameters
         ----------
         path : str or path-like
             The file: ``nx ny nz``, ``ox oy oz``, ``resolution``, then ``nx·ny·nz`` values, x fastest.
+        cache : ArrayCache, optional
+            Keep the parsed grid there and read it back on the next call while the file is
+            unchanged (:mod:`graspnet_planar.cache`); the same numbers as parsing the text.
 
         Raises
         ------
@@ -302,7 +306,7 @@ class SignedDistanceField:
             Naming the file and what is wrong: a bad header, a wrong value count, a value that is
             not a number or not finite, or a grid without a surface node.
         """
-        return _sdf_read(path)
+        return _sdf_read(path, cache)
 
     def write(self, path: str | os.PathLike[str]) -> None:
         """Write the ``.sdf`` text format; :meth:`read` gives back exactly the same numbers.
@@ -662,13 +666,38 @@ def _as_points(points: npt.ArrayLike, what: str) -> npt.NDArray[np.float64]:
 
 
 # ---------------------------------------------------------------------- file I/O and meshes
-def _sdf_read(path: str | os.PathLike[str]) -> SignedDistanceField:
+#: The cache entry family of parsed ``.sdf`` files (bump the suffix when :func:`_sdf_parse` changes).
+SDF_CACHE_KIND = "sdf-v1"
+
+
+def _sdf_read(path: str | os.PathLike[str], cache: ArrayCache | None = None) -> SignedDistanceField:
     path = Path(path)
     try:
-        text = path.read_text(encoding="ascii")
+        if cache is None:
+            values, origin, resolution = _sdf_parse(path.read_bytes(), path)
+        else:
+            arrays = cache.load(path, SDF_CACHE_KIND, lambda data: _sdf_arrays(data, path))
+            values, origin, resolution = arrays["values"], arrays["origin"], float(arrays["resolution"])
     except FileNotFoundError as exc:
         raise SourceDataError(f"{path}: SDF file not found") from exc
-    except (OSError, UnicodeDecodeError) as exc:
+    except OSError as exc:
+        raise SourceDataError(f"{path}: cannot read SDF file ({exc})") from exc
+    try:
+        return SignedDistanceField(values, origin, resolution)
+    except (GeometryError, NonFiniteError) as exc:
+        raise SourceDataError(f"{path}: {exc}") from exc
+
+
+def _sdf_arrays(data: bytes, path: Path) -> dict[str, Any]:
+    values, origin, resolution = _sdf_parse(data, path)
+    return {"values": values, "origin": origin, "resolution": np.float64(resolution)}
+
+
+def _sdf_parse(data: bytes, path: Path) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], float]:
+    """``(values (nx, ny, nz), origin (3,), resolution)`` of an ``.sdf`` file's bytes; errors name ``path``."""
+    try:
+        text = data.decode("ascii")
+    except UnicodeDecodeError as exc:
         raise SourceDataError(f"{path}: cannot read SDF file ({exc})") from exc
     lines = [*text.split("\n", 3), "", "", ""][:4]
     dims_tokens, origin_tokens, res_tokens = lines[0].split(), lines[1].split(), lines[2].split()
@@ -721,11 +750,8 @@ def _sdf_read(path: str | os.PathLike[str]) -> SignedDistanceField:
             f"{path}: {int((~finite).sum())} non-finite values "
             f"(first: value {bad_i}, line {bad_i + 4}: {tokens[bad_i]!r})"
         )
-    values = flat.reshape(dims[2], dims[1], dims[0]).transpose(2, 1, 0)
-    try:
-        return SignedDistanceField(values, np.array(origin), resolution)
-    except (GeometryError, NonFiniteError) as exc:
-        raise SourceDataError(f"{path}: {exc}") from exc
+    values = np.ascontiguousarray(flat.reshape(dims[2], dims[1], dims[0]).transpose(2, 1, 0))
+    return values, np.array(origin, dtype=np.float64), resolution
 
 
 def _is_float(token: str) -> bool:

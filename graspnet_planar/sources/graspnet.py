@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from graspnet_planar.cache import ArrayCache, default_cache
 from graspnet_planar.camera import CameraIntrinsics
 from graspnet_planar.errors import SourceDataError
 from graspnet_planar.geometry.rotations import matrix_to_quaternion, quaternion_to_matrix, rigid_inverse
@@ -448,9 +449,14 @@ class GraspNetDataset:
     ----------
     root : path
         The folder holding ``scenes/``, ``models/``, ``grasp_label/``, ``collision_label/``.
+    cache : ArrayCache or None, optional
+        Where parsed ``textured.sdf`` grids are kept between runs (:mod:`graspnet_planar.cache`).
+        Default: :func:`~graspnet_planar.cache.default_cache` (``$GRASPNET_PLANAR_CACHE_DIR`` or the
+        user cache folder); ``None``: parse the text every time.
     """
 
     root: Path
+    cache: ArrayCache | None = field(default_factory=default_cache)
     _annotation_cache: dict[tuple[int, str, int], ViewAnnotation] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -594,7 +600,7 @@ class GraspNetDataset:
         """``textured.sdf`` as a :class:`~graspnet_planar.scoring.sdf.SignedDistanceField`."""
         from graspnet_planar.scoring.sdf import SignedDistanceField
 
-        return SignedDistanceField.read(_model_dir(self.root, object_id) / "textured.sdf")
+        return SignedDistanceField.read(_model_dir(self.root, object_id) / "textured.sdf", cache=self.cache)
 
     # ------------------------------------------------------------------ labels
     def grasp_labels(self, object_id: int) -> GraspLabels:

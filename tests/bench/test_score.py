@@ -118,3 +118,23 @@ def test_cli_score_leaderboard_and_gates(tiny_tree, label_pred, tmp_path):
     res = runner.invoke(main, ["bench", "validate", str(label_pred), "--root", str(tiny_tree), "--camera", "realsense",
                                "--split", "custom", "--scenes", "0-1", "--protocol", "graspnet-planar-v1"])  # fmt: skip
     assert res.exit_code == 0 and res.output.startswith("OK:")
+
+
+def test_cli_score_cache_dir_is_honoured_and_gives_the_same_report(tiny_tree, label_pred, tmp_path):
+    """--cache-dir fills that folder with the scene's parsed SDFs; warm, cold and --no-cache agree."""
+    runner = CliRunner()
+    base = ["bench", "score", "--root", str(tiny_tree), "--camera", "realsense", "--split", "custom", "--scenes",
+            "0-1", "--pred", str(label_pred), "--protocol", "graspnet-planar-v1"]  # fmt: skip
+    cache = tmp_path / "my-cache"
+    per_view = []
+    for i, extra in enumerate([["--cache-dir", str(cache)], ["--cache-dir", str(cache)], ["--no-cache"]]):
+        res = runner.invoke(main, [*base, *extra, "--json", str(tmp_path / f"r{i}.json")])
+        assert res.exit_code == 0, res.output
+        per_view.append(json.loads((tmp_path / f"r{i}.json").read_text())["per_view"])
+        if i == 0:
+            ds = GraspNetDataset(tiny_tree)
+            objects = {int(o) for s in (0, 1) for o in ds.annotation(s, "realsense", 0).object_ids}
+            assert len(list((cache / "sdf-v1").glob("*.npz"))) == len(objects)
+    assert per_view[0] == per_view[1] == per_view[2]
+    res = runner.invoke(main, [*base, "--no-cache", "--cache-dir", str(cache)])
+    assert res.exit_code == 2 and "exclude" in res.output
