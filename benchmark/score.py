@@ -26,7 +26,7 @@ from graspnet_planar.geometry.views import camera_tilt_deg
 from graspnet_planar.grasps import Grasps6D
 from graspnet_planar.sources.graspnet import GraspNetDataset
 
-__all__ = ["score_scene", "score_submission", "scored_views"]
+__all__ = ["process_gt_cache", "score_scene", "score_submission", "scored_views"]
 
 
 def scored_views(dataset: GraspNetDataset, scene: int, camera: str, protocol: Protocol) -> list[int]:
@@ -63,18 +63,42 @@ def _cache(cache: CacheChoice) -> ArrayCache | None:
     return default_cache() if cache == "default" else cache
 
 
+_PROCESS_GT_CACHE: list[Any] = []  # this process's GroundTruthCache (made on first use)
+
+
+def process_gt_cache(max_mb: int) -> Any:
+    """This process's :class:`~benchmark.evaluate.GroundTruthCache`, bounded to ``max_mb`` MiB.
+
+    Workers (a process pool's, Dask's, a server's scoring process) keep it between jobs, so a
+    scene's ground truth is loaded once per process while its files are unchanged.
+    """
+    from benchmark.evaluate import GroundTruthCache
+
+    if not _PROCESS_GT_CACHE:
+        _PROCESS_GT_CACHE.append(GroundTruthCache(max_mb * 2**20))
+    cache = _PROCESS_GT_CACHE[0]
+    cache.max_bytes = max_mb * 2**20
+    return cache
+
+
 def score_scene(
-    root: str, pred: str, scene: int, camera: str, protocol: Protocol, cache: CacheChoice = "default"
-) -> dict[int, npt.NDArray[np.float64]]:
+    root: str, pred: str, scene: int, camera: str, protocol: Protocol, cache: CacheChoice = "default",
+    gt_cache_mb: int = 0,
+) -> dict[int, npt.NDArray[np.float64]]:  # fmt: skip
     """P@k arrays ``{view: (top_k, n_mu)}`` of one scene (runs in a worker).
 
     ``cache``: where parsed SDFs are kept (:mod:`graspnet_planar.cache`); ``"default"`` =
     :func:`~graspnet_planar.cache.default_cache`, ``None`` = parse the text files.
+    ``gt_cache_mb``: keep scenes' ground truth in this process between calls, up to this many MiB
+    (:func:`process_gt_cache`); 0 loads it on every call.
     """
     from benchmark.evaluate import SceneGroundTruth, evaluate_view
 
     dataset = GraspNetDataset(Path(root), cache=_cache(cache))
-    gt = SceneGroundTruth.load(dataset, scene, camera, protocol)
+    if gt_cache_mb > 0:
+        gt = process_gt_cache(gt_cache_mb).get(dataset, scene, camera, protocol)
+    else:
+        gt = SceneGroundTruth.load(dataset, scene, camera, protocol)
     with Submission.open(pred) as submission:
         return {
             view: evaluate_view(grasps, gt, view, protocol, stored_dtype=rows.dtype).precision
@@ -93,10 +117,12 @@ def score_submission(
     executor: Executor,
     on_scene: Callable[[int], None] | None = None,
     cache: CacheChoice = "default",
+    gt_cache_mb: int = 0,
 ) -> dict[str, Any]:
     """Validate, score every scene, and return the report JSON.
 
-    ``cache``: as :func:`score_scene` (resolved here, so workers use the caller's folder).
+    ``cache``: as :func:`score_scene` (resolved here, so workers use the caller's folder);
+    ``gt_cache_mb``: as :func:`score_scene` (each worker process keeps its own).
 
     Raises
     ------
@@ -115,7 +141,8 @@ def score_submission(
         meta = {"sha256": submission.sha256, **{k: v for k, v in submission.meta.items() if k != "schema"}}
         warnings = [str(w) for w in problems.warnings]
     resolved = _cache(cache)
-    futures = {executor.submit(score_scene, str(root), str(pred), s, camera, protocol, resolved): s for s in scenes}
+    futures = {executor.submit(score_scene, str(root), str(pred), s, camera, protocol, resolved, gt_cache_mb): s
+               for s in scenes}  # fmt: skip
     precision = {}
     for fut in as_completed(futures):
         precision[futures[fut]] = fut.result()

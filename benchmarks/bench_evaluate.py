@@ -13,6 +13,20 @@ view exclude the scene set-up (model and SDF loading), reported separately; peak
 process's maximum RSS. Every view's P@k array is compared (max |Δ|).
 
     .venv/bin/python benchmarks/bench_evaluate.py [--root TREE] [--sizes 50 1000 10000] [--views 0 1 2 3] [--keep]
+
+Whole-process mode (``--whole-process``): the wall time a user waits. A synthetic tree of
+``--scene-views`` views and ``--objects`` objects (or ``--root``), ``--per-view`` predictions per
+view as a ``graspnet-6dof`` submission; in turn, ``--repeats`` times: graspnetAPI (the oracle
+script, a fresh interpreter: imports, ``eval_scene``'s set-up, its loop over every view, the
+result written), ``graspnet-planar bench score`` with an empty SDF cache folder (cold: parses the
+text ``.sdf`` files and fills the cache) and the same command again with the filled cache (warm).
+Each is a subprocess pinned to one core, single-threaded BLAS; medians of wall time and of CPU
+time (user + system of the child). Every view's P@k of our subprocess's report (AP_μ, P@1, P@50)
+and of an in-process :func:`benchmark.score.score_scene` (the full (50, 6) array) must equal
+graspnetAPI's exactly.
+
+    .venv/bin/python benchmarks/bench_evaluate.py --whole-process [--scene-views 64] [--objects 8]
+        [--per-view 1000] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -122,6 +136,106 @@ def worker(root: Path, dump: Path, views: list[int], out: Path) -> None:
     np.savez(out, **result)
 
 
+def _child_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _timed(command: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
+    """(wall s, CPU s) of a subprocess pinned to one core; its output is discarded, failures raise."""
+    cpu0, t0 = _child_cpu(), time.perf_counter()
+    done = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=one_core, env=env)
+    wall, cpu = time.perf_counter() - t0, _child_cpu() - cpu0
+    if done.returncode != 0:
+        raise SystemExit(f"{' '.join(command)} failed ({done.returncode}):\n{done.stderr.decode()[-3000:]}")
+    return wall, cpu
+
+
+def whole_process(args: argparse.Namespace) -> None:
+    """The whole-process comparison (see the module docstring)."""
+    import json
+    import statistics
+
+    from benchmark.protocol import GRASPNET_1BILLION_V1
+    from benchmark.score import score_scene
+    from benchmark.submission import SubmissionWriter
+
+    work = Path(tempfile.mkdtemp(prefix="bench_whole_"))
+    root, described = args.root, str(args.root)
+    if root is None:
+        from graspnet_planar.synth.generate import SynthConfig, generate_dataset
+
+        root = work / "tree"
+        t0 = time.perf_counter()
+        config = SynthConfig(
+            scenes=(SCENE,), views=args.scene_views, objects_per_scene=args.objects, num_objects=args.objects,
+            label_density="tiny", cameras=(CAMERA,), seed=args.seed, noise=False,
+        )  # fmt: skip
+        generate_dataset(root, config, jobs=2)
+        described = f"synthetic tree (synth: {args.objects} objects, {args.scene_views} views, tiny labels)"
+        print(f"synthesised {root} in {time.perf_counter() - t0:.0f} s", flush=True)
+    from graspnet_planar.sources.graspnet import GraspNetDataset
+
+    views = GraspNetDataset(root, cache=None).view_ids(SCENE, CAMERA)
+    pred = work / "pred"
+    rng = np.random.default_rng([args.seed, args.per_view])
+    with SubmissionWriter(pred, "graspnet-6dof", camera=CAMERA) as writer:
+        for view in views:
+            writer.write_view(SCENE, CAMERA, view, predictions(root, view, args.per_view, rng))
+    # graspnetAPI reads DUMP/scene_XXXX/CAMERA/NNNN.npy: the submission folder is such a dump
+    theirs_out = work / "theirs.npz"
+    theirs_cmd = [args.oracle, str(ORACLE_SCRIPT), "eval", str(root), CAMERA, str(SCENE), str(pred), str(theirs_out),
+                  *map(str, views)]  # fmt: skip
+    ours_json = work / "ours.json"
+    ours_cmd = [sys.executable, "-m", "graspnet_planar", "bench", "score", "--root", str(root), "--camera", CAMERA,
+                "--split", "custom", "--scenes", str(SCENE), "--pred", str(pred), "--protocol",
+                GRASPNET_1BILLION_V1.name, "--json", str(ours_json), "-j", "1"]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+    times: dict[str, list[tuple[float, float]]] = {"graspnetAPI": [], "ours, cold SDF cache": [],
+                                                   "ours, warm SDF cache": []}  # fmt: skip
+    for i in range(args.repeats):
+        times["graspnetAPI"].append(_timed(theirs_cmd))
+        cache = work / f"cache_{i}"
+        times["ours, cold SDF cache"].append(_timed([*ours_cmd, "--cache-dir", str(cache)], env))
+        times["ours, warm SDF cache"].append(_timed([*ours_cmd, "--cache-dir", str(cache)], env))
+        print(f"run {i + 1}: " + ", ".join(f"{k} {v[-1][0]:.2f} s" for k, v in times.items()), flush=True)
+
+    theirs = dict(np.load(theirs_out))
+    report = json.loads(ours_json.read_text())
+    in_process = score_scene(str(root), str(pred), SCENE, CAMERA, GRASPNET_1BILLION_V1, cache=None)
+    mismatched = []
+    for entry in report["per_view"]:
+        acc = theirs[f"acc_{entry['view']:04d}"]
+        same = (entry["AP_mu"] == [float(v) for v in acc.mean(axis=0)] and entry["P@1"] == acc[0].tolist()
+                and entry["P@50"] == acc[-1].tolist() and np.array_equal(in_process[entry["view"]], acc))  # fmt: skip
+        if not same:
+            mismatched.append(entry["view"])
+    if len(report["per_view"]) != len(views):
+        mismatched.append(-1)
+    if args.keep:
+        print(f"kept {work}")
+    else:
+        shutil.rmtree(work, ignore_errors=True)
+    med = {k: (statistics.median(w for w, _ in v), statistics.median(c for _, c in v)) for k, v in times.items()}
+    base_wall, base_cpu = med["graspnetAPI"]
+    print()
+    print(f"machine: {machine()}")
+    print(f"date:    {datetime.datetime.now().isoformat(timespec='seconds')}")
+    print(f"command: {' '.join([Path(sys.executable).name, *sys.argv])}")
+    print(f"scene:   {described}, scene {SCENE} {CAMERA}, {len(views)} views × {args.per_view} 6-DoF predictions; "
+          f"each run one process pinned to one core, single-threaded BLAS; medians of {args.repeats}")  # fmt: skip
+    print()
+    print("| whole process | wall s (median) | CPU s (median) | speed-up, wall | speed-up, CPU |")
+    print("|---|---|---|---|---|")
+    for name, (wall, cpu) in med.items():
+        print(f"| {name} | {wall:.2f} | {cpu:.2f} | **{base_wall / wall:.1f}×** | {base_cpu / cpu:.1f}× |")
+    print()
+    print(f"per-view P@k identical to graspnetAPI: {'yes, all ' + str(len(views)) if not mismatched else 'NO'}"
+          + (f" (differ: {mismatched})" if mismatched else ""))  # fmt: skip
+    if mismatched:
+        raise SystemExit(1)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", type=Path, help="an existing GraspNet tree (default: synthesise one)")
@@ -132,7 +246,15 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--keep", action="store_true", help="keep the temporary folder (tree, dumps, results)")
     parser.add_argument("--worker", nargs=3, metavar=("ROOT", "DUMP", "OUT"), help=argparse.SUPPRESS)
+    parser.add_argument("--whole-process", action="store_true", help="whole-process mode (module docstring)")
+    parser.add_argument("--scene-views", type=int, default=64, help="whole-process: views of the synthetic scene")
+    parser.add_argument("--objects", type=int, default=8, help="whole-process: objects of the synthetic scene")
+    parser.add_argument("--per-view", type=int, default=1000, help="whole-process: predictions per view")
+    parser.add_argument("--repeats", type=int, default=3, help="whole-process: runs of each, in turn")
     args = parser.parse_args()
+    if args.whole_process:
+        whole_process(args)
+        return
     if args.worker:
         worker(Path(args.worker[0]), Path(args.worker[1]), args.views, Path(args.worker[2]))
         return

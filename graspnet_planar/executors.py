@@ -36,12 +36,15 @@ import os
 import select
 import threading
 import time
-from collections.abc import Iterator
-from concurrent.futures import Executor, ProcessPoolExecutor
+from collections.abc import Callable, Iterator
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from typing import Any, TypeVar
 
 from graspnet_planar.errors import ConfigError
 
-__all__ = ["EXECUTORS", "make_executor", "watch_parent"]
+__all__ = ["EXECUTORS", "InlineExecutor", "make_executor", "watch_parent"]
+
+_T = TypeVar("_T")
 
 log = logging.getLogger(__name__)
 
@@ -91,6 +94,22 @@ def watch_parent(pid: int) -> None:
     if not _alive(pid):
         os._exit(ORPHAN_EXIT_CODE)
     threading.Thread(target=_watch, args=(pid, os.getppid()), name="watch-parent", daemon=True).start()
+
+
+class InlineExecutor(Executor):
+    """Runs each submitted call at once, in this process (one job at a time without a pool).
+
+    No fork, no pickling, and what a job leaves in the process (the scoring ground-truth cache)
+    serves the next job. An exception is kept in the returned future, as a pool's would be.
+    """
+
+    def submit(self, fn: Callable[..., _T], /, *args: Any, **kwargs: Any) -> Future[_T]:
+        future: Future[_T] = Future()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except Exception as exc:  # KeyboardInterrupt and SystemExit propagate
+            future.set_exception(exc)
+        return future
 
 
 @contextlib.contextmanager

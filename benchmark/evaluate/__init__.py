@@ -116,8 +116,17 @@ Known quirks, and what we do
       point within ~1 ulp of a gripper face could fall on the other side.
 """
 
-from benchmark.evaluate.ground_truth import SceneGroundTruth
+from benchmark.evaluate.ground_truth import DEFAULT_GT_CACHE_MB, GroundTruthCache, SceneGroundTruth
 from benchmark.evaluate.nms import grasp_nms, grasp_nms_order
 from benchmark.evaluate.view import ViewEvaluation, evaluate_scene, evaluate_view
 
-__all__ = ["SceneGroundTruth", "ViewEvaluation", "evaluate_scene", "evaluate_view", "grasp_nms", "grasp_nms_order"]
+__all__ = [
+    "DEFAULT_GT_CACHE_MB",
+    "GroundTruthCache",
+    "SceneGroundTruth",
+    "ViewEvaluation",
+    "evaluate_scene",
+    "evaluate_view",
+    "grasp_nms",
+    "grasp_nms_order",
+]

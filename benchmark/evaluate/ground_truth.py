@@ -4,6 +4,10 @@ poses, the table), and its point transform written as graspnetAPI writes it (so 
 from __future__ import annotations
 
 import logging
+import os
+import threading
+import time
+from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -18,7 +22,7 @@ from graspnet_planar.geometry.points import table_slab_points, voxel_down_sample
 from graspnet_planar.scoring.sdf import SdfContactFinder
 from graspnet_planar.sources.graspnet import GraspNetDataset
 
-__all__ = ["SceneGroundTruth"]
+__all__ = ["DEFAULT_GT_CACHE_MB", "GroundTruthCache", "SceneGroundTruth"]
 
 log = logging.getLogger(__name__)
 
@@ -146,6 +150,13 @@ class SceneGroundTruth:
             table_points=readonly(table),
         )
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes held (model points, SDF grids with their lookup tables, poses, table)."""
+        total = sum(p.nbytes for p in self.model_points) + sum(f.sdf.nbytes for f in self.contact_finders)
+        total += sum(p.nbytes for p in self.object_poses.values()) + sum(p.nbytes for p in self.table_poses.values())
+        return int(total + self.table_points.nbytes + self.object_ids.nbytes)
+
     def posed_models(self, view: int) -> tuple[list[_FloatArray], _FloatArray, _IntArray, Any]:
         """Posed model points of a view, their concatenation, the owner of each point and a KD-tree.
 
@@ -158,3 +169,92 @@ class SceneGroundTruth:
         scene = np.concatenate(posed) if posed else np.zeros((0, 3))
         owner = np.concatenate([np.full(len(p), i, dtype=np.int64) for i, p in enumerate(posed)] or [np.zeros(0, int)])
         return posed, scene, owner, cKDTree(scene) if len(scene) else None
+
+
+#: Default memory bound of a :class:`GroundTruthCache` (``bench score --gt-cache-mb``, the server's
+#: ``queue.gt_cache_mb``), MiB. A GraspNet scene with 10 objects holds ~150-400 MiB.
+DEFAULT_GT_CACHE_MB = 2048
+
+_Fingerprint = tuple[tuple[str, int, int], ...]
+
+
+def _fingerprint(paths: list[Any]) -> _Fingerprint:
+    """``(path, size, mtime_ns)`` of each file (``-1, -1`` where it is missing)."""
+    out = []
+    for path in paths:
+        try:
+            st = os.stat(path)
+            out.append((str(path), st.st_size, st.st_mtime_ns))
+        except OSError:
+            out.append((str(path), -1, -1))
+    return tuple(out)
+
+
+class GroundTruthCache:
+    """Scenes' :class:`SceneGroundTruth` kept between jobs: LRU, bounded by bytes, invalidated by the tree.
+
+    A scene is loaded once per (tree, scene, camera, protocol point parameters) and reused while the
+    files it was read from (:meth:`GraspNetDataset.scoring_files
+    <graspnet_planar.sources.graspnet.GraspNetDataset.scoring_files>`) keep their size and mtime;
+    a changed, added or removed file reloads it. Least recently used scenes are dropped while the
+    held bytes (:attr:`SceneGroundTruth.nbytes`) exceed ``max_bytes``; a scene larger than the whole
+    bound is returned but not kept. Thread-safe (one lock; loads run outside it).
+
+    Attributes
+    ----------
+    loads : int
+        Scenes loaded from files so far (misses); ``hits`` scenes served from memory.
+    """
+
+    def __init__(self, max_bytes: int) -> None:
+        self.max_bytes = int(max_bytes)
+        self.loads = 0
+        self.hits = 0
+        self._entries: OrderedDict[tuple[Any, ...], tuple[_Fingerprint, SceneGroundTruth]] = OrderedDict()
+        self._lock = threading.Lock()
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held now."""
+        with self._lock:
+            return sum(gt.nbytes for _, gt in self._entries.values())
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._entries)
+
+    def get(self, dataset: GraspNetDataset, scene: int, camera: str, protocol: Protocol) -> SceneGroundTruth:
+        """The scene's ground truth, from memory when its files are unchanged (else loaded and kept)."""
+        key = (str(dataset.root.resolve()), int(scene), str(camera), protocol.voxel_size,
+               tuple(protocol.table_size), protocol.table_grid)  # fmt: skip
+        with self._lock:
+            held = self._entries.get(key)
+        if held is not None:
+            fingerprint, gt = held
+            if _fingerprint(dataset.scoring_files(scene, camera, gt.object_ids.tolist())) == fingerprint:
+                with self._lock:
+                    if key in self._entries:
+                        self._entries.move_to_end(key)
+                    self.hits += 1
+                log.info("scene %d %s: ground truth reused from memory", scene, camera)
+                return gt
+            log.info("scene %d %s: the tree changed; reloading the ground truth", scene, camera)
+        t0 = time.perf_counter()
+        before = _fingerprint(dataset.scoring_files(scene, camera, []))
+        gt = SceneGroundTruth.load(dataset, scene, camera, protocol)
+        # the object list comes from the load; a scene file changed during the load: not kept
+        fingerprint = _fingerprint(dataset.scoring_files(scene, camera, gt.object_ids.tolist()))
+        size = gt.nbytes
+        keep = size <= self.max_bytes and fingerprint[: len(before)] == before
+        with self._lock:
+            self.loads += 1
+            self._entries.pop(key, None)
+            if keep:
+                self._entries[key] = (fingerprint, gt)
+                total = sum(g.nbytes for _, g in self._entries.values())
+                while total > self.max_bytes and len(self._entries) > 1:
+                    _, (_, old) = self._entries.popitem(last=False)
+                    total -= old.nbytes
+        log.info("scene %d %s: ground truth loaded (%.1f MiB, %.2f s)%s", scene, camera, size / 2**20,
+                 time.perf_counter() - t0, "" if keep else "; not kept (too large, or changed)")  # fmt: skip
+        return gt

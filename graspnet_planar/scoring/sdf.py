@@ -232,6 +232,12 @@ class SignedDistanceField:
         return int(nx), int(ny), int(nz)
 
     @property
+    def nbytes(self) -> int:
+        """Bytes held: the grid and the lookup tables built so far (they roughly triple it)."""
+        derived = sum(v.nbytes for v in self._cache.values() if isinstance(v, np.ndarray))
+        return int(self.values.nbytes + derived)
+
+    @property
     def surface_threshold(self) -> float:
         """Half-width of the surface band, metres: ``resolution·√2/2`` (dex-net's ``surface_thresh_``)."""
         return self.resolution * _SURFACE_FACTOR

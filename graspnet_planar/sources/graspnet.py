@@ -510,6 +510,17 @@ class GraspNetDataset:
             raise SourceDataError(f"{path}: camera poses must have shape (views, 4, 4), got {poses.shape}")
         return poses.astype(np.float64)
 
+    def scoring_files(self, scene: int, camera: str, object_ids: Sequence[int]) -> list[Path]:
+        """The files a scene's scoring ground truth is read from: the camera's annotation XMLs,
+        ``camera_poses.npy``, ``cam0_wrt_table.npy`` and each object's model files (for cache keys)."""
+        folder = _camera_dir(self.root, scene, camera)
+        files = sorted((folder / "annotations").glob("*.xml"))
+        files += [folder / "camera_poses.npy", folder / "cam0_wrt_table.npy"]
+        for object_id in object_ids:
+            model = _model_dir(self.root, int(object_id))
+            files += [model / "nontextured.ply", model / "textured.obj", model / "textured.sdf"]
+        return files
+
     def cam0_wrt_table(self, scene: int, camera: str) -> npt.NDArray[np.float64]:
         """``cam0_wrt_table.npy``: (4, 4) pose of the view-0 camera in the table frame."""
         path = _camera_dir(self.root, scene, camera) / "cam0_wrt_table.npy"

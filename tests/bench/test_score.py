@@ -124,7 +124,8 @@ def test_cli_score_cache_dir_is_honoured_and_gives_the_same_report(tiny_tree, la
     """--cache-dir fills that folder with the scene's parsed SDFs; warm, cold and --no-cache agree."""
     runner = CliRunner()
     base = ["bench", "score", "--root", str(tiny_tree), "--camera", "realsense", "--split", "custom", "--scenes",
-            "0-1", "--pred", str(label_pred), "--protocol", "graspnet-planar-v1"]  # fmt: skip
+            "0-1", "--pred", str(label_pred), "--protocol", "graspnet-planar-v1",
+            "--gt-cache-mb", "0"]  # fmt: skip  (the SDFs are read on every run: no warm ground truth)
     cache = tmp_path / "my-cache"
     per_view = []
     for i, extra in enumerate([["--cache-dir", str(cache)], ["--cache-dir", str(cache)], ["--no-cache"]]):
