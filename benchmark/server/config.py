@@ -146,6 +146,12 @@ class QueueConfig:
         A scoring run longer than this is stopped and counts as a failed attempt.
     memory_limit_mb : int
         Address-space limit of the scoring child process (``RLIMIT_AS``); 0 = none.
+    gt_cache_mb : int
+        Memory bound (MiB) of the scenes' ground truth a worker's scoring process keeps between
+        jobs (LRU by bytes; reloaded when the tree's files change). 0: a fresh scoring process
+        per job, loading the ground truth each time.
+    child_max_jobs : int
+        With ``gt_cache_mb`` > 0, the scoring process is replaced after this many jobs.
     """
 
     heartbeat_s: float = 10.0
@@ -153,6 +159,8 @@ class QueueConfig:
     max_attempts: int = 3
     max_runtime_s: float = 4 * 3600.0
     memory_limit_mb: int = 0
+    gt_cache_mb: int = 2048
+    child_max_jobs: int = 200
 
 
 @dataclass(frozen=True)
@@ -438,6 +446,8 @@ class _Parser:
             max_attempts=self.integer(queue, "max_attempts", "queue", defaults.max_attempts, 1),
             max_runtime_s=self.number(queue, "max_runtime_s", "queue", defaults.max_runtime_s),
             memory_limit_mb=self.integer(queue, "memory_limit_mb", "queue", defaults.memory_limit_mb, 0),
+            gt_cache_mb=self.integer(queue, "gt_cache_mb", "queue", defaults.gt_cache_mb, 0),
+            child_max_jobs=self.integer(queue, "child_max_jobs", "queue", defaults.child_max_jobs, 1),
         )
         if queue_config.job_timeout_s < 2 * queue_config.heartbeat_s:
             raise self.fail("queue.job_timeout_s", f"{queue_config.job_timeout_s:g} s is under two heartbeats "

@@ -12,6 +12,13 @@ connection: it reads the task, scores, and writes one JSON message (temp file + 
 
 It applies its own resource limits (no core dumps; ``RLIMIT_AS`` when the task sets
 ``memory_limit_mb``) and exits when its worker dies (it notices its parent changing).
+
+Warm ground truth (``queue.gt_cache_mb`` > 0): the worker starts the child once with ``--serve``
+and hands it one job after another on stdin; the scenes' ground truth (models, SDFs, poses) stays
+in the child between jobs (:class:`benchmark.evaluate.GroundTruthCache`, LRU by bytes, reloaded
+when the tree's files change). The isolation is the same as one child per job for everything but
+memory: a crashed, killed or timed-out child is replaced by a fresh one for the next job, and the
+worker replaces it after ``queue.child_max_jobs`` jobs too (a slow leak cannot grow for ever).
 """
 
 from __future__ import annotations
@@ -31,7 +38,7 @@ from typing import Any
 
 from graspnet_planar.fileio import write_text_atomic
 
-__all__ = ["main", "score_task"]
+__all__ = ["main", "score_task", "serve"]
 
 _UPLOAD_NAME = "upload.zip"
 
@@ -69,36 +76,73 @@ def _executor(jobs: int) -> Iterator[Executor]:
             yield pool
 
 
-def score_task(task: dict[str, Any]) -> dict[str, Any]:
-    """Score one task; returns the message (see the module docstring). Never raises."""
+def score_task(task: dict[str, Any], pool: Executor | None = None) -> dict[str, Any]:
+    """Score one task; returns the message (see the module docstring). Never raises.
+
+    ``pool``: the executor of a serving child (kept between tasks); default: one for this task.
+    With ``gt_cache_mb`` in the task, scenes' ground truth stays in this process between tasks
+    (the message's ``ground_truth`` says how many scenes this task loaded and reused).
+    """
     artefact = str(task["artefact"])
+    gt_cache_mb = int(task.get("gt_cache_mb", 0))
 
     def clean(text: object) -> str:  # the participant never sees server paths
         return str(text).replace(artefact, _UPLOAD_NAME)
 
     try:
         from benchmark.protocol import get_protocol
-        from benchmark.score import score_submission
+        from benchmark.score import process_gt_cache, score_submission
         from graspnet_planar.errors import SubmissionError
 
+        gt = process_gt_cache(gt_cache_mb) if gt_cache_mb > 0 else None
+        before = (gt.loads, gt.hits) if gt is not None else (0, 0)
         try:
-            with _executor(int(task.get("jobs", 1))) as pool:
+            with contextlib.nullcontext(pool) if pool is not None else _executor(int(task.get("jobs", 1))) as run_on:
                 report = score_submission(
                     task["ground_truth"], artefact, camera=task["camera"], scenes=task["scenes"],
-                    split=task["split"], protocol=get_protocol(task["protocol"]), executor=pool,
+                    split=task["split"], protocol=get_protocol(task["protocol"]), executor=run_on,
+                    gt_cache_mb=gt_cache_mb,
                 )  # fmt: skip
         except SubmissionError as exc:
             problems = [{"file": clean(p.file), "row": p.row, "message": clean(p.message)}
                         for p in getattr(exc, "problems", [])]  # fmt: skip
             return {"kind": "invalid", "message": clean(exc), "problems": problems, "traceback": traceback.format_exc()}
-        return {"kind": "ok", "report": report}
+        message: dict[str, Any] = {"kind": "ok", "report": report}
+        if gt is not None and int(task.get("jobs", 1)) <= 1:  # a pool's processes keep their own counts
+            message["ground_truth"] = {"loaded": gt.loads - before[0], "reused": gt.hits - before[1],
+                                       "held_mb": round(gt.nbytes / 2**20, 1)}  # fmt: skip
+        return message
     except BaseException:
         return {"kind": "error", "traceback": traceback.format_exc()}
 
 
+def serve(memory_limit_mb: int, jobs: int) -> int:
+    """``scoring_child --serve MEMORY_LIMIT_MB JOBS``: score tasks until stdin closes.
+
+    Each stdin line is a JSON ``[TASK.json, RESULT.json]``; each result is written atomically, so
+    the worker waits for the file. The executor (and with it the ground truth kept by
+    :func:`benchmark.score.process_gt_cache`) lives as long as this process.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
+    _apply_limits(memory_limit_mb)
+    with _executor(jobs) as pool:
+        for line in sys.stdin:
+            if not line.strip():
+                continue
+            task_path, result_path = json.loads(line)
+            message = score_task(json.loads(Path(task_path).read_text()), pool)
+            write_text_atomic(result_path, json.dumps(message))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``scoring_child TASK.json RESULT.json``: exit 0 when RESULT.json was written."""
-    task_path, result_path = (argv if argv is not None else sys.argv[1:])[:2]
+    """``scoring_child TASK.json RESULT.json``: exit 0 when RESULT.json was written
+    (``scoring_child --serve MEMORY_LIMIT_MB JOBS``: see :func:`serve`)."""
+    args = argv if argv is not None else sys.argv[1:]
+    if args and args[0] == "--serve":
+        return serve(int(args[1]), int(args[2]))
+    task_path, result_path = args[:2]
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the worker, which decides
     threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
     task = json.loads(Path(task_path).read_text())

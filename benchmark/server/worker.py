@@ -79,6 +79,53 @@ def _tail(path: Path, limit: int = 20_000) -> str:
     return text[-limit:]
 
 
+class _ServingChild:
+    """A scoring process that serves one job after another (``scoring_child --serve``), so the
+    scenes' ground truth stays warm between jobs; its output goes to one log file."""
+
+    def __init__(self, folder: Path, memory_limit_mb: int, jobs: int) -> None:
+        self.log_path = folder / f"scoring-{uuid.uuid4().hex[:8]}.log"
+        self.jobs_done = 0
+        with open(self.log_path, "ab") as out:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "benchmark.server.scoring_child", "--serve", str(memory_limit_mb), str(jobs)],
+                stdin=subprocess.PIPE, stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
+            )  # fmt: skip
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def log_size(self) -> int:
+        try:
+            return self.log_path.stat().st_size
+        except OSError:
+            return 0
+
+    def log_since(self, offset: int, limit: int = 20_000) -> str:
+        try:
+            with open(self.log_path, "rb") as f:
+                f.seek(offset)
+                return f.read().decode(errors="replace")[-limit:]
+        except OSError:
+            return ""
+
+    def submit(self, task: Path, result: Path) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write((json.dumps([str(task), str(result)]) + "\n").encode())
+        self.proc.stdin.flush()
+
+    def close(self) -> None:
+        """End the process (stdin closed: it finishes; then the process group is stopped) and drop its log."""
+        with contextlib.suppress(OSError, ValueError):
+            assert self.proc.stdin is not None
+            self.proc.stdin.close()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.proc.wait(1.0)
+        _stop_child(self.proc)
+        with contextlib.suppress(OSError):
+            self.log_path.unlink()
+
+
 # ----------------------------------------------------------------------------- one job
 class _Worker:
     def __init__(self, config: ServerConfig, worker_id: str, jobs: int, parent_pid: int | None = None) -> None:
@@ -87,6 +134,33 @@ class _Worker:
         check_schema(self.engine, config_path=config.path)
         self.sessions = session_factory(self.engine)
         self.stop = threading.Event()
+        self._child: _ServingChild | None = None
+        self._child_dir: Path | None = None
+
+    def close(self) -> None:
+        """Stop the serving scoring process, if any."""
+        if self._child is not None:
+            self._child.close()
+            self._child = None
+        if self._child_dir is not None:
+            import shutil
+
+            shutil.rmtree(self._child_dir, ignore_errors=True)
+            self._child_dir = None
+
+    def _serving_child(self) -> _ServingChild:
+        child = self._child
+        if child is not None and (not child.alive() or child.jobs_done >= self.config.queue.child_max_jobs):
+            child.close()
+            child = None
+        if child is None:
+            if self._child_dir is None:
+                self._child_dir = Path(tempfile.mkdtemp(prefix=f"graspnet-planar-worker-{os.getpid()}-"))
+            child = _ServingChild(self._child_dir, self.config.queue.memory_limit_mb, self.jobs)
+            log.info("worker %s: scoring process %d started (warm ground truth, up to %d MiB)", self.worker_id,
+                     child.proc.pid, self.config.queue.gt_cache_mb)  # fmt: skip
+        self._child = child
+        return child
 
     def stopping(self) -> bool:
         """Asked to stop (a signal), or the process that started this worker is gone (``parent_pid``)."""
@@ -115,8 +189,10 @@ class _Worker:
         task = {
             "ground_truth": str(self.config.ground_truth), "artefact": str(job.artefact), "camera": job.camera,
             "scenes": list(phase.scenes), "split": phase.split, "protocol": phase.protocol, "jobs": self.jobs,
-            "memory_limit_mb": self.config.queue.memory_limit_mb,
+            "memory_limit_mb": self.config.queue.memory_limit_mb, "gt_cache_mb": self.config.queue.gt_cache_mb,
         }  # fmt: skip
+        if self.config.queue.gt_cache_mb > 0:
+            return self._run_warm(job, task)
         with tempfile.TemporaryDirectory(prefix=f"graspnet-planar-job{job.job_id}-") as tmp:
             folder = Path(tmp)
             (folder / "task.json").write_text(json.dumps(task))
@@ -150,6 +226,53 @@ class _Worker:
                     message = json.loads(result.read_text())
             return self._record(job, message, proc.returncode, lost.is_set(), timed_out,
                                 time.monotonic() - started, _tail(output))  # fmt: skip
+
+    def _run_warm(self, job: services.ClaimedJob, task: dict[str, Any]) -> str:
+        """:meth:`run_job` through the serving scoring process (the same outcomes and limits)."""
+        with tempfile.TemporaryDirectory(prefix=f"graspnet-planar-job{job.job_id}-") as tmp:
+            folder = Path(tmp)
+            (folder / "task.json").write_text(json.dumps(task))
+            result = folder / "result.json"
+            child = self._serving_child()
+            offset = child.log_size()
+            finished, lost = threading.Event(), threading.Event()
+            beat = threading.Thread(target=self._heartbeats, args=(job, finished, lost), daemon=True)
+            started = time.monotonic()
+            timed_out = interrupted = False
+            try:
+                child.submit(folder / "task.json", result)
+                beat.start()
+                while not result.is_file() and child.alive():
+                    if lost.is_set() or self.stopping():
+                        interrupted = True
+                        break
+                    if time.monotonic() - started > self.config.queue.max_runtime_s:
+                        timed_out = interrupted = True
+                        break
+                    with contextlib.suppress(subprocess.TimeoutExpired):
+                        child.proc.wait(_POLL_CHILD_S)
+            except OSError:  # the process died before it read the task (a broken pipe)
+                pass
+            finally:
+                finished.set()
+                if beat.is_alive():
+                    beat.join()
+            message = None
+            if result.is_file():
+                with contextlib.suppress(OSError, ValueError):
+                    message = json.loads(result.read_text())
+            output = child.log_since(offset)
+            if message is None or interrupted:  # stopped, timed out, lost or dead: a fresh process next time
+                child.close()
+                self._child = None
+            else:
+                child.jobs_done += 1
+            if message is not None and (stats := message.get("ground_truth")):
+                log.info("job %d: ground truth of %d scenes loaded, %d reused (scoring process %d holds %s MiB)",
+                         job.job_id, stats["loaded"], stats["reused"], child.proc.pid, stats["held_mb"])  # fmt: skip
+            exitcode = child.proc.poll()
+            return self._record(job, message, exitcode, lost.is_set(), timed_out, time.monotonic() - started,
+                                output)  # fmt: skip
 
     def _record(self, job: services.ClaimedJob, message: dict[str, Any] | None, exitcode: int | None, lost: bool,
                 timed_out: bool, seconds: float, output: str) -> str:  # fmt: skip
@@ -263,6 +386,7 @@ def run_worker(
             if once:
                 break
     finally:
+        worker.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         with contextlib.suppress(Exception):

@@ -309,6 +309,35 @@ def test_implausible_rows_are_scored_with_warnings_shown_to_the_participant(sqli
     assert "fingertip depth" in view["warnings"]["first"][0] and view["scores"]["all/AP"] > 0
 
 
+def test_a_worker_keeps_the_ground_truth_warm_between_jobs(sqlite_world, make_submission, caplog):
+    """Three jobs in one worker: the scene is loaded by the first and reused by the next two (the
+    serving scoring process says so in its result); the scores equal a cold worker's (one process
+    per job, gt_cache_mb = 0)."""
+    import logging
+
+    b = sqlite_world
+    assert b.config.queue.gt_cache_mb > 0  # the default
+    subs = [make_submission(scenes=(0,), n=30, labels=True, seed=s) for s in (0, 5, 0)]
+    ids = [accept(b, sub) for sub in subs]
+    with caplog.at_level(logging.INFO, logger="benchmark.server.worker"):
+        assert run_worker(b.config, worker_id="warm", until_empty=True, poll_s=0.1) == 3
+    stats = [r.getMessage() for r in caplog.records if "ground truth of" in r.getMessage()]
+    assert len(stats) == 3
+    assert "1 scenes loaded, 0 reused" in stats[0]
+    assert "0 scenes loaded, 1 reused" in stats[1] and "0 scenes loaded, 1 reused" in stats[2]
+    started = [m for m in (r.getMessage() for r in caplog.records) if "scoring process" in m and "started" in m]
+    assert len(started) == 1  # one serving process for the three jobs
+    with b.sessions() as s:
+        warm = [services.submission_view(s, b.config, sub_of(b, i), viewer=None)["scores"] for i in ids]
+    assert warm[0] == warm[2] and warm[0]["all/AP"] > 0
+    # a cold worker gives the same numbers
+    cold_config = b.config.with_changes(queue=dataclasses.replace(b.config.queue, gt_cache_mb=0))
+    cold_id = accept(b, subs[1])
+    assert run_worker(cold_config, worker_id="cold", until_empty=True, poll_s=0.1) == 1
+    with b.sessions() as s:
+        assert services.submission_view(s, b.config, sub_of(b, cold_id), viewer=None)["scores"] == warm[1]
+
+
 def start_worker(config_path: Path, name: str, log: Path, *extra: str) -> subprocess.Popen[bytes]:
     args = [sys.executable, "-m", "graspnet_planar", "worker", "--config", str(config_path), "--id", name,
             "--poll", "0.1", *extra]  # fmt: skip
