@@ -74,7 +74,7 @@ def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
     )
 
 
-def predictions(root: Path, view: int, n: int, rng: np.random.Generator):  # type: ignore[no-untyped-def]
+def predictions(root: Path, view: int, n: int, rng: np.random.Generator, scene: int = SCENE):  # type: ignore[no-untyped-def]
     """n predicted grasps for a view: 40 % near label grasps (label scores), 10 % of those with
     wide jaws, 10 % with narrow (colliding) jaws, 5 % in free space, 35 % random around the
     objects (random rotations, widths and scores)."""
@@ -82,8 +82,8 @@ def predictions(root: Path, view: int, n: int, rng: np.random.Generator):  # typ
     from graspnet_planar.sources.graspnet import GraspNetDataset
 
     ds = GraspNetDataset(root)
-    labels = Grasps6D.concatenate(list(ds.view_grasps(SCENE, CAMERA, view, friction_threshold=1.2)))
-    centers = ds.annotation(SCENE, CAMERA, view).poses[:, :3, 3]
+    labels = Grasps6D.concatenate(list(ds.view_grasps(scene, CAMERA, view, friction_threshold=1.2)))
+    centers = ds.annotation(scene, CAMERA, view).poses[:, :3, 3]
     counts = np.array([0.4, 0.1, 0.1, 0.05, 0.35]) * n
     n_good, n_wide, n_narrow, n_free = (max(1, int(c)) for c in counts[:4])
     n_near = max(1, n - n_good - n_wide - n_narrow - n_free)
