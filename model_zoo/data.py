@@ -80,14 +80,14 @@ log = logging.getLogger(__name__)
 VIEW_CACHE_VERSION = 1
 
 
-def default_view_cache() -> Path:
-    """Where prepared views are cached by default: ``$GRASPNET_PLANAR_CACHE/zoo-views``, else
-    ``$XDG_CACHE_HOME/graspnet-planar/zoo-views`` (``~/.cache/graspnet-planar/zoo-views``)."""
-    base = os.environ.get("GRASPNET_PLANAR_CACHE")
-    if base:
-        return Path(base) / "zoo-views"
-    xdg = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(xdg) / "graspnet-planar" / "zoo-views"
+def default_view_cache() -> Path | None:
+    """Where prepared views are cached by default: ``zoo-views`` in the project's one cache folder
+    (:func:`graspnet_planar.cache.default_cache_dir`: ``$GRASPNET_PLANAR_CACHE_DIR``, else the user
+    cache folder, e.g. ``~/.cache/graspnet-planar``); ``None`` when that variable turns caching off."""
+    from graspnet_planar.cache import default_cache_dir
+
+    base = default_cache_dir()
+    return None if base is None else base / "zoo-views"
 
 
 @dataclass(frozen=True)

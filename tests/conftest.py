@@ -9,7 +9,8 @@ import tempfile
 import numpy as np
 import pytest
 
-# parsed-SDF cache of this test run: a fresh folder, never the user's ~/.cache (removed at the end)
+# the caches of this test run (parsed SDFs, prepared zoo views): a fresh folder, never the
+# user's ~/.cache (removed at the end)
 _CACHE_DIR = tempfile.mkdtemp(prefix="graspnet-planar-test-cache-")
 os.environ["GRASPNET_PLANAR_CACHE_DIR"] = _CACHE_DIR
 

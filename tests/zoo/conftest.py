@@ -39,18 +39,3 @@ def _one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
-
-
-@pytest.fixture(autouse=True, scope="session")
-def _view_cache_in_tmp(tmp_path_factory: pytest.TempPathFactory):
-    """Recipes cache prepared views under ``$GRASPNET_PLANAR_CACHE`` (``data.view_cache = "auto"``):
-    the tests' cache lives in their temporary folder, never in the user's ``~/.cache``."""
-    import os
-
-    before = os.environ.get("GRASPNET_PLANAR_CACHE")
-    os.environ["GRASPNET_PLANAR_CACHE"] = str(tmp_path_factory.mktemp("cache"))
-    yield
-    if before is None:
-        os.environ.pop("GRASPNET_PLANAR_CACHE", None)
-    else:
-        os.environ["GRASPNET_PLANAR_CACHE"] = before
