@@ -14,7 +14,7 @@ import numpy.typing as npt
 from benchmark.protocol import Protocol
 from graspnet_planar.arrays import readonly
 from graspnet_planar.errors import SourceDataError
-from graspnet_planar.geometry.points import table_slab_points, voxel_down_sample
+from graspnet_planar.scoring.evaluator import EvaluatorScene, transform_points
 from graspnet_planar.scoring.sdf import SdfContactFinder
 from graspnet_planar.sources.graspnet import GraspNetDataset
 
@@ -24,18 +24,6 @@ log = logging.getLogger(__name__)
 
 _FloatArray = npt.NDArray[np.float64]
 _IntArray = npt.NDArray[np.int64]
-
-#: Samples per jaw the SDF march examines per pass (results do not depend on it; fewer passes
-#: suit the few grasps per object that reach force closure).
-_SDF_BLOCK = 32
-
-
-def _transform_points(points: npt.NDArray[Any], trans: npt.NDArray[Any]) -> _FloatArray:
-    """``eval_utils.transform_points``: ``np.matmul(trans, [points, 1]ᵀ)ᵀ[:, :3]``."""
-    ones = np.ones([points.shape[0], 1], dtype=points.dtype)
-    homogeneous = np.concatenate([points, ones], axis=-1)
-    return np.matmul(trans, homogeneous.T).T[:, :3]
-
 
 @dataclass(frozen=True, eq=False)
 class SceneGroundTruth:
@@ -103,14 +91,11 @@ class SceneGroundTruth:
                 f"scene {scene} {camera}: annotation 0 is missing (graspnetAPI takes the object list from it)"
             )
         object_ids = np.asarray(dataset.annotation(scene, camera, 0).object_ids, dtype=np.int64)
-        model_points, finders = [], []
-        for object_id in object_ids.tolist():
-            points = voxel_down_sample(dataset.model(object_id).points, protocol.voxel_size)
-            model_points.append(readonly(points))
-            finder = SdfContactFinder(dataset.model_sdf(object_id), block_samples=_SDF_BLOCK)
-            # build the SDF's lookup tables now (set-up), not during the first view
-            finder.find_contacts(np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]), np.zeros(1))
-            finders.append(finder)
+        models = [dataset.model(object_id) for object_id in object_ids.tolist()]
+        evaluator = EvaluatorScene.build(
+            object_ids.tolist(), [m.points for m in models], [dataset.model_sdf(i) for i in object_ids.tolist()],
+            protocol,
+        )  # fmt: skip
         camera_poses = dataset.camera_poses(scene, camera)
         align = dataset.cam0_wrt_table(scene, camera)
         object_poses, table_poses = {}, {}
@@ -133,17 +118,16 @@ class SceneGroundTruth:
                 )
             object_poses[view] = readonly(np.asarray(ann.poses[: len(object_ids)], dtype=np.float32))
             table_poses[view] = readonly(np.linalg.inv(np.matmul(align, camera_poses[view])))
-        table = table_slab_points(*protocol.table_size, grid_size=protocol.table_grid)  # centred under the top
         return cls(
             scene=int(scene),
             camera=str(camera),
             protocol_name=protocol.name,
             object_ids=readonly(object_ids),
-            model_points=tuple(model_points),
-            contact_finders=tuple(finders),
+            model_points=evaluator.model_points,
+            contact_finders=evaluator.contact_finders,
             object_poses=object_poses,
             table_poses=table_poses,
-            table_points=readonly(table),
+            table_points=evaluator.table_points,
         )
 
     def posed_models(self, view: int) -> tuple[list[_FloatArray], _FloatArray, _IntArray, Any]:
@@ -154,7 +138,7 @@ class SceneGroundTruth:
         from scipy.spatial import cKDTree
 
         poses = self.object_poses[view]
-        posed = [_transform_points(points, poses[i]) for i, points in enumerate(self.model_points)]
+        posed = [transform_points(points, poses[i]) for i, points in enumerate(self.model_points)]
         scene = np.concatenate(posed) if posed else np.zeros((0, 3))
         owner = np.concatenate([np.full(len(p), i, dtype=np.int64) for i, p in enumerate(posed)] or [np.zeros(0, int)])
         return posed, scene, owner, cKDTree(scene) if len(scene) else None

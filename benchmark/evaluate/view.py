@@ -4,28 +4,21 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from benchmark.evaluate.ground_truth import SceneGroundTruth, _transform_points
+from benchmark.evaluate.ground_truth import SceneGroundTruth
 from benchmark.evaluate.nms import grasp_nms
 from benchmark.protocol import Protocol
 from graspnet_planar.errors import ConfigError
 from graspnet_planar.grasps import Grasps6D
-from graspnet_planar.gripper import GripperSpec
-from graspnet_planar.scoring.collision import PointCollisionChecker
-from graspnet_planar.scoring.contacts import friction_grid_score
+from graspnet_planar.scoring.evaluator import in_open_box, judge_object, nearest_object, transform_points
 
 __all__ = ["ViewEvaluation", "evaluate_scene", "evaluate_view"]
 
 _FloatArray = npt.NDArray[np.float64]
 _IntArray = npt.NDArray[np.int64]
-
-#: Grasp depths beyond this (metres) are not tested for collision: such a grasp scores −1.
-_MAX_REACH = 1e6
-
 
 # ---------------------------------------------------------------------------------------------
 # results
@@ -112,109 +105,6 @@ class ViewEvaluation:
 # the evaluation
 
 
-def _nearest_object(query: _FloatArray, scene: _FloatArray, owner: _IntArray, tree: Any) -> _IntArray:
-    """``seg_mask[compute_closest_points(query, scene)]`` without the N×M×3 array.
-
-    The KD-tree's two nearest neighbours settle a grasp whose nearest point is clearly nearer
-    than the next; near ties (and distances that overflow) are recomputed with graspnetAPI's
-    ``np.linalg.norm`` over the candidates in index order, so ``np.argmin`` picks the same point.
-    """
-    n = query.shape[0]
-    if scene.shape[0] == 1:
-        return np.zeros(n, dtype=np.int64) + owner[0]
-    with np.errstate(over="ignore", invalid="ignore"):
-        dist, index = tree.query(query, k=2)
-    index = index[:, 0].astype(np.int64)
-    radius = dist[:, 0] * (1.0 + 1e-7) + 1e-12
-    unsure = np.flatnonzero(~np.isfinite(radius) | ~(dist[:, 1] > radius))
-    for row in unsure.tolist():
-        if np.isfinite(radius[row]):
-            candidates = np.asarray(tree.query_ball_point(query[row], radius[row], return_sorted=True), dtype=np.int64)
-        else:
-            candidates = np.arange(scene.shape[0])
-        with np.errstate(over="ignore", invalid="ignore"):
-            norms = np.linalg.norm(query[row][None, :] - scene[candidates], axis=-1)
-        index[row] = candidates[np.argmin(norms)]
-    return owner[index]
-
-
-def _in_open_box(points: _FloatArray, low: _FloatArray, high: _FloatArray) -> npt.NDArray[np.bool_]:
-    """``collision_detection``'s crop: ``low < p < high`` on every axis (strict)."""
-    return (
-        (points[:, 0] > low[0]) & (points[:, 0] < high[0])
-        & (points[:, 1] > low[1]) & (points[:, 1] < high[1])
-        & (points[:, 2] > low[2]) & (points[:, 2] < high[2])
-    )  # fmt: skip
-
-
-def _near_grippers(points: _FloatArray, grasps: Grasps6D, gripper: GripperSpec) -> npt.NDArray[np.bool_]:
-    """(m,) bool: the point lies, within 1e-9 m, in the gripper-frame bounding box of some
-    grasp's regions (fingers, palm, closing region); a point outside all of them is in no region.
-
-    Memory: (n, m) per coordinate; called with one object's grasps (at most ``per_object_top``
-    plus score ties).
-    """
-    keep = np.zeros(points.shape[0], dtype=bool)
-    tolerance = 1e-9
-    back = gripper.palm_back - tolerance
-    for start in range(0, len(grasps), 16):
-        part = grasps[start : start + 16]
-        front = np.maximum(part.depth, -gripper.finger_base) + tolerance
-        side = part.width / 2.0 + gripper.finger_thickness + tolerance
-        half_height = gripper.finger_height / 2.0 + tolerance
-        local = np.matmul(points[None, :, :] - part.translation[:, None, :], part.rotation)  # (n, m, 3)
-        x, y, z = local[:, :, 0], local[:, :, 1], local[:, :, 2]
-        inside = (np.abs(z) < half_height) & (x > back) & (x < front[:, None]) & (np.abs(y) < side[:, None])
-        keep |= inside.any(axis=0)
-    return keep
-
-
-def _gripper_reach(grasps: Grasps6D, gripper: GripperSpec) -> _FloatArray:
-    """(n,) float64: a radius around each grasp point holding every gripper region (metres).
-
-    The regions span ``−(base + palm) … depth`` along the approach, ``width/2 + thickness``
-    along the closing axis and ``height/2`` across, so their farthest point is within the sum.
-    """
-    reach = (
-        np.maximum(grasps.depth, -gripper.palm_back)
-        + grasps.width / 2.0
-        + gripper.finger_thickness
-        + gripper.finger_height / 2.0
-    )
-    return reach * (1.0 + 1e-9) + 1e-12
-
-
-def _can_reach(grasps: Grasps6D, reach: _FloatArray, low: _FloatArray, high: _FloatArray) -> npt.NDArray[np.bool_]:
-    """(n,) bool: the gripper may touch the box ``(low, high)`` (False = provably not).
-
-    Grasps deeper than :data:`_MAX_REACH` are not tested in floating point (they can never
-    score: their fingertips are that far from every object).
-    """
-    with np.errstate(over="ignore", invalid="ignore"):
-        offset = grasps.translation - np.clip(grasps.translation, low, high)
-        distance = np.sqrt((offset * offset).sum(axis=1))
-    return (distance <= reach) & (grasps.depth <= _MAX_REACH)
-
-
-def _dexnet_frame(
-    rotation: _FloatArray, translation: _FloatArray, depth: _FloatArray, pose: npt.NDArray[np.float32]
-) -> tuple[_FloatArray, _FloatArray]:
-    """Fingertip centres and closing axes in the object frame, as ``collision_detection`` builds
-    its dex-net grasps (one grasp at a time, the same numpy calls)."""
-    n = rotation.shape[0]
-    centers = np.empty((n, 3))
-    axes = np.empty((n, 3))
-    inverse = np.linalg.inv(pose)  # float32, as np.linalg.inv(obj_pose) in graspnetAPI
-    for g in range(n):
-        r = np.ascontiguousarray(rotation[g])
-        center = np.array([depth[g], 0, 0]).reshape([3, 1])
-        center = np.dot(r, center).reshape([3])
-        center = (center + translation[g]).reshape([1, 3])
-        centers[g] = _transform_points(center, inverse).reshape([3])
-        axes[g] = np.dot(pose[:3, :3].T, r)[:, 1]
-    return centers, axes
-
-
 def _precision(friction: _FloatArray, protocol: Protocol) -> _FloatArray:
     """``eval_scene``'s accuracy loop for ranked min-μ scores."""
     top_k = protocol.top_k
@@ -270,7 +160,6 @@ def evaluate_view(
         raise ConfigError(f"scene {gt.scene} {gt.camera}: no ground truth for view {view} (views: {gt.views})")
     if not isinstance(grasps, Grasps6D):
         raise ConfigError(f"evaluate_view expects Grasps6D, got {type(grasps).__name__}")
-    gripper = protocol.gripper
     if len(grasps) == 0:
         return ViewEvaluation.empty_view(protocol)
 
@@ -288,7 +177,7 @@ def evaluate_view(
     posed, scene_points, owner, tree = gt.posed_models(view)
     if tree is None:
         return ViewEvaluation.empty_view(protocol)
-    assigned = _nearest_object(grasps.translation[kept], scene_points, owner, tree)
+    assigned = nearest_object(grasps.translation[kept], scene_points, owner, tree)
 
     # 4. per-object sort_by_score and top; 5. the global cut
     per_object = []
@@ -302,10 +191,11 @@ def evaluate_view(
     min_score = pooled_scores[cut_rank[min(protocol.top_k - 1, len(cut_rank) - 1)]]
     selected = [members[score[members] >= min_score] for members in per_object]
 
-    # 6. collision per object on the cropped scene points; 7. force closure
+    # 6. collision per object on the cropped scene points; 7. force closure (the evaluator's
+    # judgement, graspnet_planar.scoring.evaluator: the one copy the label pipeline also calls)
     # the table is moved whole (BLAS rounds a column differently with another matrix width),
     # then thinned to the union of the crop boxes before the per-object crops
-    table = _transform_points(gt.table_points, gt.table_poses[view])
+    table = transform_points(gt.table_points, gt.table_poses[view])
     margin = protocol.crop_margin
     boxes = {}
     for i, members in enumerate(selected):
@@ -313,41 +203,19 @@ def evaluate_view(
             boxes[i] = (posed[i].min(axis=0) - margin, posed[i].max(axis=0) + margin)
     union_low = np.min([b[0] for b in boxes.values()], axis=0)
     union_high = np.max([b[1] for b in boxes.values()], axis=0)
-    table = table[_in_open_box(table, union_low, union_high)]
+    table = table[in_open_box(table, union_low, union_high)]
     poses = gt.object_poses[view]
     evaluated = grasps[np.concatenate(selected)].replace(width=width[np.concatenate(selected)])
-    reach_all = _gripper_reach(evaluated, gripper)
     parts = []
     offset = 0
     for i, members in enumerate(selected):
         if members.size == 0:
             continue
-        low, high = boxes[i]
         subset = evaluated[offset : offset + members.size]
-        reach = reach_all[offset : offset + members.size]
         offset += members.size
-        # a gripper that cannot reach the crop box touches none of its points: no collision,
-        # nothing between the fingers (and no dex-net grasp can score that far from the object)
-        reachable = _can_reach(subset, reach, low, high)
-        collision = np.zeros(members.size, dtype=bool)
-        empty = np.full(members.size, protocol.empty_threshold > 0)
-        friction = np.full(members.size, -1.0)
-        check = np.flatnonzero(reachable)
-        if check.size:
-            # the crop (strict, graspnetAPI's), thinned to the points near some gripper: points
-            # outside every gripper's bounding box lie in no region, so no count changes
-            workspace = np.concatenate(
-                [scene_points[_in_open_box(scene_points, low, high)], table[_in_open_box(table, low, high)]]
-            )
-            workspace = workspace[_near_grippers(workspace, subset[check], gripper)]
-            checker = PointCollisionChecker(workspace, gripper, empty_threshold=protocol.empty_threshold)
-            result = checker.check(subset[check])
-            collision[check], empty[check] = result.collision, result.empty
-            ok = check[result.ok]
-            if ok.size:
-                centers, axes = _dexnet_frame(subset.rotation[ok], subset.translation[ok], subset.depth[ok], poses[i])
-                contacts = gt.contact_finders[i].find_contacts(centers, axes, subset.width[ok])
-                friction[ok] = friction_grid_score(contacts, protocol.friction_coefficients)
+        collision, empty, friction, reachable = judge_object(
+            subset, boxes[i], scene_points, table, poses[i], gt.contact_finders[i], protocol
+        )
         parts.append((members, np.full(members.size, i, dtype=np.int64), collision, empty, friction, reachable))
 
     # 8. scene-level ranking and precision

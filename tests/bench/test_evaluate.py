@@ -14,12 +14,12 @@ from helpers import oracle_python
 import benchmark.evaluate.nms as nms_module
 from benchmark.evaluate import SceneGroundTruth, evaluate_scene, evaluate_view, grasp_nms, grasp_nms_order
 from benchmark.evaluate.nms import _libstdcxx_sort_descending
-from benchmark.evaluate.view import _nearest_object
 from benchmark.protocol import GRASPNET_1BILLION_V1, Protocol
 from graspnet_planar.conversions import grasps6d_from_rows, grasps6d_to_rows
 from graspnet_planar.errors import ConfigError
 from graspnet_planar.grasps import Grasps6D
 from graspnet_planar.scoring.collision import table_slab_points
+from graspnet_planar.scoring.evaluator import nearest_object as _nearest_object
 from graspnet_planar.scoring.sdf import SdfContactFinder, SignedDistanceField
 from graspnet_planar.sources.graspnet import GraspNetDataset
 

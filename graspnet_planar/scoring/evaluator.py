@@ -1,0 +1,381 @@
+"""The evaluator's judgement of single grasps: graspnetAPI's point model and SDF force closure.
+
+One home for the steps of graspnetAPI 1.2.11's ``eval_grasp`` that decide a grasp's fate once it
+has been selected: assignment to the nearest posed model point (``compute_closest_points``), the
+crop to the assigned object's box ± ``crop_margin`` and the point-model collision / empty test
+(``collision_detection``), and dex-net's force closure on the object's SDF (``get_grasp_score``).
+:func:`benchmark.evaluate.evaluate_view` calls these functions between its NMS / top-k steps and
+its precision; the label pipeline (``rescore.model = "benchmark"``) and ``graspnet-planar audit``
+call :meth:`EvaluatorScene.judge` on every label, with no NMS and no top-k. Every parameter comes
+from a :class:`~graspnet_planar.protocol.Protocol`; nothing here holds a number of its own.
+
+The module docstring of :mod:`benchmark.evaluate` says, step by step, why each odd line exists
+(float32 poses, graspnetAPI's transform expression, the strict crop).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from graspnet_planar.arrays import readonly
+from graspnet_planar.errors import GeometryError
+from graspnet_planar.geometry.points import table_slab_points, voxel_down_sample
+from graspnet_planar.grasps import Grasps6D
+from graspnet_planar.gripper import GripperSpec
+from graspnet_planar.scoring.collision import PointCollisionChecker
+from graspnet_planar.scoring.contacts import friction_grid_score
+from graspnet_planar.scoring.sdf import SdfContactFinder
+
+if TYPE_CHECKING:
+    from graspnet_planar.protocol import Protocol
+    from graspnet_planar.scoring.sdf import SignedDistanceField
+
+__all__ = [
+    "EvaluatorScene",
+    "Judgement",
+    "judge_object",
+    "nearest_object",
+    "transform_points",
+]
+
+_FloatArray = npt.NDArray[np.float64]
+_IntArray = npt.NDArray[np.int64]
+_BoolArray = npt.NDArray[np.bool_]
+
+#: Grasp depths beyond this (metres) are not tested for collision: such a grasp scores −1.
+_MAX_REACH = 1e6
+#: Samples per jaw the SDF march examines per pass (results do not depend on it; fewer passes
+#: suit the few grasps per object that reach force closure).
+SDF_BLOCK = 32
+#: Above this many grasps per object the workspace is not thinned to the grippers' boxes first
+#: (thinning changes no count; it only pays when a few grasps meet many points).
+_THIN_MAX_GRASPS = 64
+
+
+def transform_points(points: npt.NDArray[Any], trans: npt.NDArray[Any]) -> _FloatArray:
+    """``eval_utils.transform_points``: ``np.matmul(trans, [points, 1]ᵀ)ᵀ[:, :3]``."""
+    ones = np.ones([points.shape[0], 1], dtype=points.dtype)
+    homogeneous = np.concatenate([points, ones], axis=-1)
+    return np.matmul(trans, homogeneous.T).T[:, :3]
+
+
+def nearest_object(query: _FloatArray, scene: _FloatArray, owner: _IntArray, tree: Any) -> _IntArray:
+    """``seg_mask[compute_closest_points(query, scene)]`` without the N×M×3 array.
+
+    The KD-tree's two nearest neighbours settle a grasp whose nearest point is clearly nearer
+    than the next; near ties (and distances that overflow) are recomputed with graspnetAPI's
+    ``np.linalg.norm`` over the candidates in index order, so ``np.argmin`` picks the same point.
+    """
+    n = query.shape[0]
+    if scene.shape[0] == 1:
+        return np.zeros(n, dtype=np.int64) + owner[0]
+    with np.errstate(over="ignore", invalid="ignore"):
+        dist, index = tree.query(query, k=2)
+    index = index[:, 0].astype(np.int64)
+    radius = dist[:, 0] * (1.0 + 1e-7) + 1e-12
+    unsure = np.flatnonzero(~np.isfinite(radius) | ~(dist[:, 1] > radius))
+    for row in unsure.tolist():
+        if np.isfinite(radius[row]):
+            candidates = np.asarray(tree.query_ball_point(query[row], radius[row], return_sorted=True), dtype=np.int64)
+        else:
+            candidates = np.arange(scene.shape[0])
+        with np.errstate(over="ignore", invalid="ignore"):
+            norms = np.linalg.norm(query[row][None, :] - scene[candidates], axis=-1)
+        index[row] = candidates[np.argmin(norms)]
+    return owner[index]
+
+
+def in_open_box(points: _FloatArray, low: _FloatArray, high: _FloatArray) -> _BoolArray:
+    """``collision_detection``'s crop: ``low < p < high`` on every axis (strict)."""
+    return (
+        (points[:, 0] > low[0]) & (points[:, 0] < high[0])
+        & (points[:, 1] > low[1]) & (points[:, 1] < high[1])
+        & (points[:, 2] > low[2]) & (points[:, 2] < high[2])
+    )  # fmt: skip
+
+
+def _near_grippers(points: _FloatArray, grasps: Grasps6D, gripper: GripperSpec) -> _BoolArray:
+    """(m,) bool: the point lies, within 1e-9 m, in the gripper-frame bounding box of some
+    grasp's regions (fingers, palm, closing region); a point outside all of them is in no region.
+
+    Memory: (16, m) per coordinate.
+    """
+    keep = np.zeros(points.shape[0], dtype=bool)
+    tolerance = 1e-9
+    back = gripper.palm_back - tolerance
+    for start in range(0, len(grasps), 16):
+        part = grasps[start : start + 16]
+        front = np.maximum(part.depth, -gripper.finger_base) + tolerance
+        side = part.width / 2.0 + gripper.finger_thickness + tolerance
+        half_height = gripper.finger_height / 2.0 + tolerance
+        local = np.matmul(points[None, :, :] - part.translation[:, None, :], part.rotation)  # (n, m, 3)
+        x, y, z = local[:, :, 0], local[:, :, 1], local[:, :, 2]
+        inside = (np.abs(z) < half_height) & (x > back) & (x < front[:, None]) & (np.abs(y) < side[:, None])
+        keep |= inside.any(axis=0)
+    return keep
+
+
+def gripper_reach(grasps: Grasps6D, gripper: GripperSpec) -> _FloatArray:
+    """(n,) float64: a radius around each grasp point holding every gripper region (metres).
+
+    The regions span ``−(base + palm) … depth`` along the approach, ``width/2 + thickness``
+    along the closing axis and ``height/2`` across, so their farthest point is within the sum.
+    """
+    reach = (
+        np.maximum(grasps.depth, -gripper.palm_back)
+        + grasps.width / 2.0
+        + gripper.finger_thickness
+        + gripper.finger_height / 2.0
+    )
+    return reach * (1.0 + 1e-9) + 1e-12
+
+
+def _can_reach(grasps: Grasps6D, reach: _FloatArray, low: _FloatArray, high: _FloatArray) -> _BoolArray:
+    """(n,) bool: the gripper may touch the box ``(low, high)`` (False = provably not).
+
+    Grasps deeper than :data:`_MAX_REACH` are not tested in floating point (they can never
+    score: their fingertips are that far from every object).
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        offset = grasps.translation - np.clip(grasps.translation, low, high)
+        distance = np.sqrt((offset * offset).sum(axis=1))
+    return (distance <= reach) & (grasps.depth <= _MAX_REACH)
+
+
+def dexnet_frame(
+    rotation: _FloatArray, translation: _FloatArray, depth: _FloatArray, pose: npt.NDArray[np.float32]
+) -> tuple[_FloatArray, _FloatArray]:
+    """Fingertip centres and closing axes in the object frame, as ``collision_detection`` builds
+    its dex-net grasps (one grasp at a time, the same numpy calls)."""
+    n = rotation.shape[0]
+    centers = np.empty((n, 3))
+    axes = np.empty((n, 3))
+    inverse = np.linalg.inv(pose)  # float32, as np.linalg.inv(obj_pose) in graspnetAPI
+    for g in range(n):
+        r = np.ascontiguousarray(rotation[g])
+        center = np.array([depth[g], 0, 0]).reshape([3, 1])
+        center = np.dot(r, center).reshape([3])
+        center = (center + translation[g]).reshape([1, 3])
+        centers[g] = transform_points(center, inverse).reshape([3])
+        axes[g] = np.dot(pose[:3, :3].T, r)[:, 1]
+    return centers, axes
+
+
+def judge_object(
+    grasps: Grasps6D,
+    box: tuple[_FloatArray, _FloatArray],
+    scene_points: _FloatArray,
+    table_points: _FloatArray,
+    pose: npt.NDArray[np.float32],
+    finder: SdfContactFinder,
+    protocol: Protocol,
+) -> tuple[_BoolArray, _BoolArray, _FloatArray, _BoolArray]:
+    """``collision_detection`` and ``get_grasp_score`` for the grasps assigned to one object.
+
+    Parameters
+    ----------
+    grasps : Grasps6D
+        n grasps in the camera frame (widths already clipped).
+    box : ((3,), (3,)) float
+        The object's crop box: its posed model points' bounds ± ``protocol.crop_margin``.
+    scene_points : (m, 3) float
+        Every posed, voxelised model point of the view (camera frame).
+    table_points : (t, 3) float
+        The posed table slab (camera frame); only the points inside ``box`` are read.
+    pose : (4, 4) float32
+        Object → camera, as graspnetAPI stores it.
+    finder : SdfContactFinder
+        The object's ``textured.sdf`` contact finder.
+    protocol : Protocol
+        ``gripper``, ``empty_threshold`` and ``friction_coefficients`` are read.
+
+    Returns
+    -------
+    collision, empty : (n,) bool
+    friction_coefficient : (n,) float64
+        Smallest passing μ of the protocol's list, −1 for a failure.
+    reachable : (n,) bool
+        The gripper may touch the crop box (False: nothing between the fingers, no collision).
+    """
+    n = len(grasps)
+    low, high = box
+    reachable = _can_reach(grasps, gripper_reach(grasps, protocol.gripper), low, high)
+    collision = np.zeros(n, dtype=bool)
+    empty = np.full(n, protocol.empty_threshold > 0)
+    friction = np.full(n, -1.0)
+    check = np.flatnonzero(reachable)
+    if check.size == 0:
+        return collision, empty, friction, reachable
+    # the crop (strict, graspnetAPI's); for a few grasps, thinned to the points near some gripper
+    # (points outside every gripper's bounding box lie in no region, so no count changes)
+    workspace = np.concatenate([scene_points[in_open_box(scene_points, low, high)],
+                                table_points[in_open_box(table_points, low, high)]])  # fmt: skip
+    if check.size <= _THIN_MAX_GRASPS:
+        workspace = workspace[_near_grippers(workspace, grasps[check], protocol.gripper)]
+    checker = PointCollisionChecker(workspace, protocol.gripper, empty_threshold=protocol.empty_threshold)
+    result = checker.check(grasps[check])
+    collision[check], empty[check] = result.collision, result.empty
+    ok = check[result.ok]
+    if ok.size:
+        centers, axes = dexnet_frame(grasps.rotation[ok], grasps.translation[ok], grasps.depth[ok], pose)
+        contacts = finder.find_contacts(centers, axes, grasps.width[ok])
+        friction[ok] = friction_grid_score(contacts, protocol.friction_coefficients)
+    return collision, empty, friction, reachable
+
+
+@dataclass(frozen=True, eq=False)
+class Judgement:
+    """The evaluator's verdict on each of n grasps.
+
+    Attributes
+    ----------
+    object_index : (n,) int64
+        Position of the assigned object (nearest posed model point) in the scene's ``object_ids``.
+    object_id : (n,) int64
+    collision, empty : (n,) bool
+    friction_coefficient : (n,) float64
+        Smallest passing μ of the protocol's list, −1 for a failure (collision, empty, no contacts,
+        no force closure at the largest μ).
+    """
+
+    object_index: _IntArray
+    object_id: _IntArray
+    collision: _BoolArray
+    empty: _BoolArray
+    friction_coefficient: _FloatArray
+
+    @property
+    def free(self) -> _BoolArray:
+        """(n,) bool: neither in collision nor empty."""
+        return ~self.collision & ~self.empty
+
+    @property
+    def success(self) -> _BoolArray:
+        """(n,) bool: the grasp scores a μ of the list."""
+        return self.friction_coefficient > 0
+
+
+@dataclass(frozen=True, eq=False)
+class EvaluatorScene:
+    """What the evaluator prepares once per scene: voxelised model points, SDF contact finders and
+    the table slab, for a given protocol.
+
+    Attributes
+    ----------
+    object_ids : (k,) int64
+    model_points : tuple of (m_i, 3) float64
+        ``nontextured.ply`` points voxel-downsampled to ``protocol.voxel_size``, object frame.
+    contact_finders : tuple of SdfContactFinder
+    table_points : (t, 3) float64
+        The table slab in the table frame (``protocol.table_size``, ``protocol.table_grid``).
+    protocol : Protocol
+    """
+
+    object_ids: _IntArray
+    model_points: tuple[_FloatArray, ...]
+    contact_finders: tuple[SdfContactFinder, ...]
+    table_points: _FloatArray
+    protocol: Protocol
+
+    @classmethod
+    def build(
+        cls,
+        object_ids: Sequence[int],
+        points: Sequence[npt.ArrayLike],
+        sdfs: Sequence[SignedDistanceField],
+        protocol: Protocol,
+    ) -> EvaluatorScene:
+        """Voxelise each object's points and build its SDF contact finder, as ``eval_scene``'s set-up.
+
+        Parameters
+        ----------
+        object_ids : sequence of int
+        points : sequence of (m_i, 3) float
+            Each object's ``nontextured.ply`` points, object frame.
+        sdfs : sequence of SignedDistanceField
+            Each object's ``textured.sdf``.
+        protocol : Protocol
+        """
+        if not len(object_ids) == len(points) == len(sdfs):
+            raise GeometryError(f"{len(object_ids)} object ids, {len(points)} point sets, {len(sdfs)} SDFs")
+        model_points, finders = [], []
+        for cloud, sdf in zip(points, sdfs, strict=True):
+            model_points.append(readonly(voxel_down_sample(np.asarray(cloud, dtype=np.float64), protocol.voxel_size)))
+            finder = SdfContactFinder(sdf, block_samples=SDF_BLOCK)
+            # build the SDF's lookup tables now (set-up), not during the first view
+            finder.find_contacts(np.zeros((1, 3)), np.array([[1.0, 0.0, 0.0]]), np.zeros(1))
+            finders.append(finder)
+        table = table_slab_points(*protocol.table_size, grid_size=protocol.table_grid)  # centred under the top
+        return cls(
+            object_ids=readonly(np.asarray(object_ids, dtype=np.int64)),
+            model_points=tuple(model_points),
+            contact_finders=tuple(finders),
+            table_points=readonly(table),
+            protocol=protocol,
+        )
+
+    def posed(self, object_poses: npt.ArrayLike) -> tuple[list[_FloatArray], _FloatArray, _IntArray]:
+        """Posed model points (graspnetAPI's transform of the float32 poses), their concatenation and
+        the owner (position in ``object_ids``) of each point."""
+        poses = np.asarray(object_poses, dtype=np.float32)
+        posed = [transform_points(points, poses[i]) for i, points in enumerate(self.model_points)]
+        scene = np.concatenate(posed) if posed else np.zeros((0, 3))
+        owner = np.concatenate([np.full(len(p), i, dtype=np.int64) for i, p in enumerate(posed)] or [np.zeros(0, int)])
+        return posed, scene, owner
+
+    def judge(
+        self,
+        grasps: Grasps6D,
+        object_poses: npt.ArrayLike,
+        table_pose: npt.ArrayLike,
+        *,
+        stored_dtype: npt.DTypeLike = np.float32,
+    ) -> Judgement:
+        """Judge each grasp as the evaluator judges a selected grasp (no NMS, no top-k cut).
+
+        Width clip to ``[0, protocol.max_width]`` in ``stored_dtype``, assignment to the nearest
+        posed model point, then :func:`judge_object` per assigned object.
+
+        Parameters
+        ----------
+        grasps : Grasps6D
+            n grasps in the view's camera frame.
+        object_poses : (k, 4, 4) float
+            Object → camera poses of the view, paired with ``object_ids`` by position (rounded
+            through float32, as graspnetAPI stores them).
+        table_pose : (4, 4) float
+            Table → camera: ``np.linalg.inv(cam0_wrt_table @ camera_poses[view])``.
+        stored_dtype : dtype
+            The dtype the grasps reach the evaluator in (planar-v1 submissions: float32).
+        """
+        from scipy.spatial import cKDTree
+
+        protocol = self.protocol
+        n = len(grasps)
+        poses = np.asarray(object_poses, dtype=np.float32)
+        if poses.shape != (len(self.object_ids), 4, 4):
+            raise GeometryError(f"object_poses must have shape ({len(self.object_ids)}, 4, 4), got {poses.shape}")
+        object_index = np.zeros(n, dtype=np.int64)
+        collision = np.zeros(n, dtype=bool)
+        empty = np.zeros(n, dtype=bool)
+        friction = np.full(n, -1.0)
+        posed, scene, owner = self.posed(poses)
+        if n == 0 or scene.shape[0] == 0:  # no model points: nothing can lie between the fingers
+            return Judgement(object_index, np.full(n, -1, dtype=np.int64), collision, np.full(n, n > 0), friction)
+        limit = float(np.asarray(protocol.max_width, dtype=stored_dtype))
+        width = np.where(grasps.width > limit, limit, grasps.width)
+        grasps = grasps.replace(width=np.where(width < 0, 0.0, width))
+        object_index = nearest_object(grasps.translation, scene, owner, cKDTree(scene))
+        table = transform_points(self.table_points, np.asarray(table_pose, dtype=np.float64))
+        margin = protocol.crop_margin
+        for i in np.unique(object_index).tolist():
+            members = np.flatnonzero(object_index == i)
+            box = (posed[i].min(axis=0) - margin, posed[i].max(axis=0) + margin)
+            c, e, f, _ = judge_object(grasps[members], box, scene, table, poses[i], self.contact_finders[i], protocol)
+            collision[members], empty[members], friction[members] = c, e, f
+        return Judgement(object_index, self.object_ids[object_index], collision, empty, friction)
