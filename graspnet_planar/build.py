@@ -18,13 +18,27 @@ from concurrent.futures import Executor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+import numpy.typing as npt
+
 from graspnet_planar.config import PipelineConfig, config_hash
 from graspnet_planar.errors import GraspnetPlanarError, SourceDataError
 from graspnet_planar.grasps import Grasps6D
-from graspnet_planar.pipeline import SceneGeometry, build_view_labels, select_views, source_grasps
+from graspnet_planar.pipeline import SceneGeometry, ViewPoses, build_view_labels, select_views, source_grasps
+from graspnet_planar.protocol import get_protocol
+from graspnet_planar.scoring.evaluator import EvaluatorScene
 from graspnet_planar.sources.graspnet import GraspNetDataset
 
-__all__ = ["BuildResult", "ShardPlan", "build_shard", "plan_shards", "run_build", "summarize_shards"]
+__all__ = [
+    "BuildResult",
+    "ShardPlan",
+    "build_shard",
+    "evaluator_poses",
+    "plan_shards",
+    "run_build",
+    "scene_models",
+    "summarize_shards",
+]
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +74,45 @@ def plan_shards(
     return plans
 
 
+def scene_models(
+    ds: GraspNetDataset,
+    object_ids: Sequence[int],
+    object_to_table: npt.NDArray[np.float64],
+    config: PipelineConfig,
+) -> SceneGeometry | EvaluatorScene:
+    """The models that judge a scene's labels: the evaluator's (``rescore.model = "benchmark"``:
+    ``nontextured.ply`` points and ``textured.sdf``, as the benchmark loads them) or the exact
+    meshes (``"exact"``: ``textured.obj``)."""
+    if config.rescore.model == "benchmark":
+        return EvaluatorScene.build(
+            object_ids, [ds.model(int(i)).points for i in object_ids], [ds.model_sdf(int(i)) for i in object_ids],
+            get_protocol(config.rescore.protocol),
+        )  # fmt: skip
+    models = [ds.model(int(i)) for i in object_ids]
+    return SceneGeometry(
+        list(object_ids), [(m.vertices, m.faces) for m in models], object_to_table,
+        approach_sweep=config.rescore.approach_sweep,
+    )  # fmt: skip
+
+
+def evaluator_poses(
+    object_poses: npt.NDArray[np.float64],
+    align: npt.NDArray[np.float64],
+    camera_poses: npt.NDArray[np.float64],
+    num_objects: int,
+    scene: int,
+    view: int,
+) -> ViewPoses:
+    """A view's poses as the benchmark reads them (``SceneGroundTruth.load``): the view XML's first
+    ``num_objects`` poses, paired by position, and ``np.linalg.inv(np.matmul(align, camera_poses[view]))``."""
+    if len(object_poses) < num_objects:
+        raise SourceDataError(f"scene {scene} view {view}: the XML lists {len(object_poses)} objects, "
+                              f"annotation 0 lists {num_objects}")  # fmt: skip
+    if view >= len(camera_poses):
+        raise SourceDataError(f"scene {scene}: view {view} has no camera pose ({len(camera_poses)} poses)")
+    return ViewPoses(np.asarray(object_poses[:num_objects]), np.linalg.inv(np.matmul(align, camera_poses[view])))
+
+
 def build_shard(root: str, out: str, plan: ShardPlan, config: PipelineConfig):  # type: ignore[no-untyped-def]
     """Build one shard (runs in a worker). Returns its ``ShardSummary``.
 
@@ -88,11 +141,10 @@ def build_shard(root: str, out: str, plan: ShardPlan, config: PipelineConfig):  
             f"scene {scene}: collision_labels.npz has {len(candidates)} arrays for {len(ann.object_ids)} objects"
         )
     pool = Grasps6D.concatenate(candidates)
-    models = [ds.model(int(i)) for i in ann.object_ids]
-    geometry = SceneGeometry(
-        ann.object_ids.tolist(), [(m.vertices, m.faces) for m in models], object_to_table,
-        approach_sweep=config.rescore.approach_sweep,
-    )  # fmt: skip
+    # the benchmark takes the object list from annotation 0 and pairs each view's poses by position
+    judged_ids = ds.annotation(scene, camera, 0).object_ids if config.rescore.model == "benchmark" else ann.object_ids
+    geometry = scene_models(ds, judged_ids.tolist(), object_to_table, config)
+    align, camera_poses = ds.cam0_wrt_table(scene, camera), ds.camera_poses(scene, camera)
     path = Path(out) / shard_name(scene, camera)
     writer = ShardWriter(
         path, scene=scene, camera=camera,
@@ -101,8 +153,11 @@ def build_shard(root: str, out: str, plan: ShardPlan, config: PipelineConfig):  
     try:
         for view in plan.views:
             depth = ds.depth(scene, camera, view) if config.refine.enabled else None
-            planar = build_view_labels(pool, cam_to_table[view], intrinsics, geometry, config, depth)
             view_ann = ds.annotation(scene, camera, view)
+            poses = None
+            if config.rescore.model == "benchmark":
+                poses = evaluator_poses(view_ann.poses, align, camera_poses, len(judged_ids), scene, view)
+            planar = build_view_labels(pool, cam_to_table[view], intrinsics, geometry, config, depth, poses=poses)
             writer.write_view(
                 ShardView(
                     scene=scene,

@@ -261,6 +261,47 @@ def inspect(shards: str) -> None:
 
 @main.command()
 @click.argument("shards", type=click.Path(exists=True, file_okay=False))
+@click.option("--root", required=True, type=click.Path(exists=True, file_okay=False),
+              help="The GraspNet tree the shards were built from (models, SDFs, poses).")  # fmt: skip
+@click.option("--sample", type=click.IntRange(min=1), default=None, help="Labels to re-judge (default: all).")
+@click.option("--seed", default=0, show_default=True, help="Seed of the sample.")
+@click.option("--min-agreement", type=click.FloatRange(0.0, 1.0), default=0.97, show_default=True,
+              help="Exit 1 if the share of labels at the evaluator's μ is below this.")  # fmt: skip
+@click.option("--json", "json_path", type=click.Path(dir_okay=False), default=None, help="Also write the figures here.")
+def audit(shards: str, root: str, sample: int | None, seed: int, min_agreement: float, json_path: str | None) -> None:
+    """Re-judge stored labels with the evaluator's own models, through the planar round trip.
+
+    Prints, per object and overall, the share of labels the benchmark finds collision-free (and not
+    empty) and the share it scores at the label's μ; exits 1 when the μ-equal share is below
+    --min-agreement.
+    """
+    import json
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from graspnet_planar.audit import audit_shards
+    from graspnet_planar.shards import read_manifest
+
+    total = sum(int(e["grasps"]) for e in read_manifest(shards)["shards"])
+    with tqdm(total=min(sample or total, total), desc="labels", unit="label") as bar:
+        result = audit_shards(shards, root, sample=sample, seed=seed, on_view=bar.update)
+    click.echo(f"{result.overall.labels:,} of {result.total_labels:,} labels re-judged with {result.protocol}")
+    click.echo(f"{'object':>8} {'labels':>8} {'collision-free':>15} {'same μ':>8} {'μ ±1 step':>10}")
+    rows = [(str(k), v) for k, v in sorted(result.per_object.items())] + [("all", result.overall)]
+    for name, a in rows:
+        click.echo(f"{name:>8} {a.labels:>8} {a.collision_free_share:>15.1%} {a.mu_equal_share:>8.1%} "
+                   f"{a.mu_within_one_step_share:>10.1%}")  # fmt: skip
+    if json_path:
+        Path(json_path).write_text(json.dumps(result.to_dict(), indent=2) + "\n", encoding="utf-8")
+    if result.overall.mu_equal_share < min_agreement:
+        share = result.overall.mu_equal_share
+        click.echo(f"agreement {share:.4f} is below --min-agreement {min_agreement:g}", err=True)
+        sys.exit(1)
+
+
+@main.command()
+@click.argument("shards", type=click.Path(exists=True, file_okay=False))
 def verify(shards: str) -> None:
     """Check a shard folder: manifest vs files, sizes and SHA-256, every view decodes."""
     from graspnet_planar.shards import verify_shards

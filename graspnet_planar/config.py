@@ -15,10 +15,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from graspnet_planar.errors import ConfigError
+from graspnet_planar.protocol import PROTOCOLS
 from graspnet_planar.scoring.contacts import GRASPNET_FRICTION_COEFFICIENTS
 from graspnet_planar.tomlconfig import coerce_value, key_hint, parse_override, read_toml
 
 __all__ = [
+    "RESCORE_MODELS",
     "GraspSelectionConfig",
     "PipelineConfig",
     "RefineConfig",
@@ -45,11 +47,26 @@ class GraspSelectionConfig:
     max_approach_deg: float = 30.0
 
 
+#: The rescore models: the evaluator's own (point model + SDF force closure) or the exact one.
+RESCORE_MODELS = ("benchmark", "exact")
+
+
 @dataclass(frozen=True)
 class RescoreConfig:
-    #: Also count the volume the palm sweeps on its way in as a collision.
+    #: Who judges each label, after its rectangle is turned back into the 6-DoF grasp the benchmark
+    #: scores (docs/pipeline.md): "benchmark" — the evaluator's own functions and parameters
+    #: (``rescore.protocol``'s point model, empty rule and SDF force closure), so every label is a
+    #: grasp the benchmark scores as a success, with the μ it gets there; "exact" — fcl against the
+    #: meshes and mesh-ray force closure (physically exact, no empty rule; the benchmark disagrees
+    #: with about one label in seven).
+    model: str = "benchmark"
+    #: The protocol whose grasp depth, point model and μ list judge the labels (model "benchmark";
+    #: with "exact", only its grasp depth is read).
+    protocol: str = "graspnet-planar-v1"
+    #: Also count the volume the palm sweeps on its way in as a collision (model "exact" only).
     approach_sweep: bool = False
-    #: The μ grid of the new force-closure scores (GraspNet's).
+    #: The μ grid of the new force-closure scores (GraspNet's; model "exact" only: "benchmark" uses
+    #: the protocol's).
     friction_coefficients: tuple[float, ...] = GRASPNET_FRICTION_COEFFICIENTS
 
 
@@ -104,6 +121,19 @@ def _check(cfg: PipelineConfig) -> None:
         problems.append("grasps.max_friction must be positive")
     if not cfg.rescore.friction_coefficients or min(cfg.rescore.friction_coefficients) <= 0:
         problems.append("rescore.friction_coefficients must be positive numbers")
+    if cfg.rescore.model not in RESCORE_MODELS:
+        known = ", ".join(map(repr, RESCORE_MODELS))
+        problems.append(f"rescore.model must be one of {known}, got {cfg.rescore.model!r}")
+    if cfg.rescore.protocol not in PROTOCOLS:
+        problems.append(f"rescore.protocol: unknown protocol {cfg.rescore.protocol!r}; known: {', '.join(PROTOCOLS)}")
+    elif cfg.rescore.model == "benchmark":
+        if cfg.rescore.approach_sweep:
+            problems.append("rescore.approach_sweep applies to rescore.model = 'exact' only (the evaluator has none)")
+        if tuple(cfg.rescore.friction_coefficients) != PROTOCOLS[cfg.rescore.protocol].friction_coefficients:
+            problems.append(
+                "rescore.friction_coefficients applies to rescore.model = 'exact' only "
+                f"(the benchmark model uses protocol {cfg.rescore.protocol}'s)"
+            )
     if not 0 < cfg.refine.top_fraction <= 1:
         problems.append("refine.top_fraction must be in (0, 1]")
     if cfg.refine.nms_distance < 0 or cfg.refine.nms_angle_deg < 0:

@@ -13,10 +13,16 @@ by :func:`build_shard`:
    plane; **the fingertip centre, width and grasp depth are kept** (the jaws close on the same
    line of the object, so the contacts stay where the label found them as far as the new axis
    allows; the grasp point moves to ``fingertip − depth·camera_axis``);
-4. :func:`rescore` — collision of the gripper with every posed mesh and the table (exact mesh
-   backend), then force closure on the mesh of the grasp's object; new μ; failures removed;
-5. projection to 6-D rectangles (:func:`graspnet_planar.conversions.planar_from_grasps6d`),
-   keeping those whose centre lies in the image (:func:`in_image`);
+4. projection to 6-D rectangles (:func:`graspnet_planar.conversions.planar_from_grasps6d`),
+   rounded to the float32 a ``planar-v1`` submission stores (:func:`as_submitted`), keeping
+   those whose centre lies in the image (:func:`in_image`);
+5. re-scoring **of the grasp the benchmark will score**: each rectangle is turned back into a
+   6-DoF grasp exactly as the planar track does (:func:`round_trip`: ``planar_to_grasps6d`` with
+   the protocol's grasp depth δ, width ``w·d/f``), and that grasp is judged — by the evaluator's
+   own functions (``rescore.model = "benchmark"``: :class:`~graspnet_planar.scoring.evaluator.EvaluatorScene`,
+   the point model, the empty rule and SDF force closure, parameters from ``rescore.protocol``)
+   or by :func:`rescore` (``"exact"``: fcl against every posed mesh and the table, mesh-ray force
+   closure). New μ; failures removed;
 6. :func:`refine` (optional) — depth sanity against the observed depth, top fraction by score,
    planar NMS by fingertip distance and closing angle.
 
@@ -34,21 +40,28 @@ import numpy.typing as npt
 
 from graspnet_planar.camera import CameraIntrinsics
 from graspnet_planar.config import GraspSelectionConfig, PipelineConfig, RefineConfig, RescoreConfig
-from graspnet_planar.conversions import center_depths_from_image, planar_from_grasps6d
+from graspnet_planar.conversions import center_depths_from_image, planar_from_grasps6d, planar_to_grasps6d
 from graspnet_planar.geometry.rotations import rigid_inverse
 from graspnet_planar.geometry.views import camera_tilt_deg, fibonacci_views, viewpoint_rotations
 from graspnet_planar.grasps import Grasps6D, PlanarGrasps, canonical_angle
 from graspnet_planar.gripper import GripperSpec
+from graspnet_planar.protocol import Protocol, get_protocol
 from graspnet_planar.scoring.contacts import label_score
+from graspnet_planar.scoring.evaluator import EvaluatorScene
 from graspnet_planar.sources.graspnet import GraspLabels
 
 __all__ = [
+    "SUBMISSION_DTYPE",
     "SceneGeometry",
+    "ViewPoses",
+    "as_submitted",
     "build_view_labels",
     "in_image",
+    "judge_with_evaluator",
     "refine",
     "reorient",
     "rescore",
+    "round_trip",
     "select_grasps",
     "select_views",
     "source_grasps",
@@ -164,30 +177,92 @@ class SceneGeometry:
         self.pose_of = {int(i): p for i, p in zip(self.object_ids, self.poses, strict=True)}
 
 
+def _exact_friction(grasps: Grasps6D, geometry: SceneGeometry, config: RescoreConfig) -> npt.NDArray[np.float64]:
+    """(n,) μ under the exact models (−1: collision or no force closure)."""
+    from graspnet_planar.scoring.force_closure import ForceClosure
+
+    mu = np.full(len(grasps), -1.0)
+    if len(grasps) == 0:
+        return mu
+    free = ~geometry.collision.check(grasps).collision
+    for object_id in np.unique(grasps.object_id[free]):
+        sel = np.flatnonzero(free & (grasps.object_id == object_id))
+        fc = ForceClosure(geometry.finders[int(object_id)], friction_coefficients=config.friction_coefficients,
+                          gripper=geometry.gripper)  # fmt: skip
+        mu[sel] = fc.evaluate(grasps[sel], geometry.pose_of[int(object_id)]).score
+    return mu
+
+
 def rescore(grasps: Grasps6D, geometry: SceneGeometry, config: RescoreConfig) -> Grasps6D:
-    """Collision, then force closure on each grasp's own object; new μ and score; failures removed.
+    """The exact model (``rescore.model = "exact"``): collision with every posed mesh and the table
+    (fcl), then mesh-ray force closure on each grasp's own object; new μ and score; failures removed.
 
     Parameters
     ----------
     grasps : Grasps6D
         Table frame; ``object_id`` names the object each grasp holds.
     """
-    from graspnet_planar.scoring.force_closure import ForceClosure
-
     if len(grasps) == 0:
         return grasps
-    free = ~geometry.collision.check(grasps).collision
-    mu = np.full(len(grasps), -1.0)
-    for object_id in np.unique(grasps.object_id[free]):
-        sel = np.flatnonzero(free & (grasps.object_id == object_id))
-        fc = ForceClosure(geometry.finders[int(object_id)], friction_coefficients=config.friction_coefficients,
-                          gripper=geometry.gripper)  # fmt: skip
-        mu[sel] = fc.evaluate(grasps[sel], geometry.pose_of[int(object_id)]).score
+    mu = _exact_friction(grasps, geometry, config)
     keep = mu > 0
     return grasps[keep].replace(friction_coefficient=mu[keep], score=label_score(mu[keep]))
 
 
-# --------------------------------------------------------------------------- stage 5
+@dataclass(frozen=True, eq=False)
+class ViewPoses:
+    """A view's poses as the evaluator reads them (``rescore.model = "benchmark"``).
+
+    Attributes
+    ----------
+    object_poses : (k, 4, 4) float
+        Object → camera, from the view's XML, paired with the evaluator scene's ``object_ids`` by
+        position (rounded through float32 by the evaluator, as graspnetAPI stores them).
+    table_pose : (4, 4) float
+        Table → camera: ``np.linalg.inv(cam0_wrt_table @ camera_poses[view])`` (the evaluator's).
+    """
+
+    object_poses: npt.NDArray[np.float64]
+    table_pose: npt.NDArray[np.float64]
+
+
+def judge_with_evaluator(
+    grasps: Grasps6D, evaluator: EvaluatorScene, poses: ViewPoses
+) -> npt.NDArray[np.float64]:
+    """(n,) μ the evaluator gives each grasp (camera frame), −1 for a failure.
+
+    A grasp the evaluator assigns to another object than the one it was labelled on (its grasp
+    point is nearer to that object's model points) is a failure too: the benchmark would score it
+    against the other object.
+    """
+    judgement = evaluator.judge(grasps, poses.object_poses, poses.table_pose)
+    return np.where(judgement.object_id == grasps.object_id, judgement.friction_coefficient, -1.0)
+
+
+# --------------------------------------------------------------------------- stage 4
+#: The dtype a planar-v1 submission stores its rows in (``benchmark.submission``'s ``write_dtype``;
+#: a test pins the two together): labels are rounded to it, so a label exported as a submission
+#: reaches the evaluator as the very numbers it was judged with.
+SUBMISSION_DTYPE = np.float32
+
+
+def as_submitted(planar: PlanarGrasps) -> PlanarGrasps:
+    """The rectangles rounded through :data:`SUBMISSION_DTYPE` (``u, v, d, w, h, θ``), as a
+    ``planar-v1`` submission stores them."""
+
+    def rounded(a: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        return a.astype(SUBMISSION_DTYPE).astype(np.float64)
+
+    return planar.replace(u=rounded(planar.u), v=rounded(planar.v), d=rounded(planar.d), w=rounded(planar.w),
+                          h=rounded(planar.h), theta=rounded(planar.theta))  # fmt: skip
+
+
+def round_trip(planar: PlanarGrasps, camera: CameraIntrinsics, protocol: Protocol) -> Grasps6D:
+    """The 6-DoF grasps the benchmark scores for these rectangles (camera frame): the planar
+    track's ``planar_to_grasps6d`` with ``protocol.grasp_depth``."""
+    return planar_to_grasps6d(planar, camera, grasp_depth=protocol.grasp_depth)
+
+
 def in_image(planar: PlanarGrasps, camera: CameraIntrinsics) -> PlanarGrasps:
     """The rectangles whose centre lies in the image, ``u ∈ [−0.5, W − 0.5)``, ``v ∈ [−0.5, H − 0.5)``
     (pixel centres at integers): a label whose fingertip centre is outside the picture cannot be
@@ -243,9 +318,11 @@ def build_view_labels(
     candidates: Grasps6D,
     camera_to_table: npt.NDArray[np.float64],
     camera: CameraIntrinsics,
-    geometry: SceneGeometry,
+    geometry: SceneGeometry | EvaluatorScene,
     config: PipelineConfig,
     depth_image: npt.NDArray[np.uint16] | None = None,
+    *,
+    poses: ViewPoses | None = None,
 ) -> PlanarGrasps:
     """Stages 2b–6 for one view: the view's GraspNet-Planar rectangles.
 
@@ -255,13 +332,32 @@ def build_view_labels(
         :func:`source_grasps` of every object of the scene, table frame.
     camera_to_table : (4, 4) float
         The view's camera pose.
+    geometry : SceneGeometry or EvaluatorScene
+        The scene's exact models (``rescore.model = "exact"``) or the evaluator's
+        (``"benchmark"``, built for ``rescore.protocol``).
     depth_image : (H, W) uint16, optional
         Needed when ``config.refine.enabled``.
+    poses : ViewPoses
+        The view's poses as the evaluator reads them (``"benchmark"`` only).
     """
+    protocol = get_protocol(config.rescore.protocol)
     axis = camera_to_table[:3, 2]
     chosen = select_grasps(candidates, axis, config.grasps.max_approach_deg)
-    upright = rescore(reorient(chosen, axis), geometry, config.rescore)
-    planar = in_image(planar_from_grasps6d(upright.transformed(rigid_inverse(camera_to_table)), camera), camera)
+    upright = reorient(chosen, axis).transformed(rigid_inverse(camera_to_table))
+    planar = in_image(as_submitted(planar_from_grasps6d(upright, camera)), camera)
+    scored = round_trip(planar, camera, protocol)
+    if config.rescore.model == "benchmark":
+        if not isinstance(geometry, EvaluatorScene) or poses is None:
+            raise ValueError("rescore.model = 'benchmark' needs an EvaluatorScene and the view's ViewPoses")
+        if geometry.protocol.name != protocol.name:
+            raise ValueError(f"the EvaluatorScene was built for {geometry.protocol.name}, not {protocol.name}")
+        mu = judge_with_evaluator(scored, geometry, poses)
+    else:
+        if not isinstance(geometry, SceneGeometry):
+            raise ValueError("rescore.model = 'exact' needs a SceneGeometry")
+        mu = _exact_friction(scored.transformed(camera_to_table), geometry, config.rescore)
+    keep = mu > 0
+    planar = planar[keep].replace(friction_coefficient=mu[keep], score=label_score(mu[keep]))
     if config.refine.enabled:
         if depth_image is None:
             raise ValueError("refine.enabled needs the view's depth image")

@@ -18,7 +18,8 @@ def test_defaults_and_hash_stability():
 def test_toml_then_overrides(tmp_path):
     path = tmp_path / "build.toml"
     path.write_text("[grasps]\nmax_approach_deg = 25\n[refine]\nenabled = true\n")
-    cfg = load_config(path, ["grasps.max_approach_deg=12.5", "rescore.friction_coefficients=[0.4, 0.8]"])
+    overrides = ["grasps.max_approach_deg=12.5", "rescore.model=\"exact\"", "rescore.friction_coefficients=[0.4, 0.8]"]
+    cfg = load_config(path, overrides)
     assert cfg.grasps.max_approach_deg == 12.5
     assert cfg.refine.enabled is True
     assert cfg.rescore.friction_coefficients == (0.4, 0.8)
