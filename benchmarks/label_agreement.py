@@ -1,7 +1,7 @@
 """Label-by-label agreement of GraspNet-Planar labels with graspnetAPI 1.2.11 (the oracle venv).
 
     python benchmarks/label_agreement.py ROOT --scenes 0,100 [--camera realsense] [--model benchmark]
-        [--oracle .oracle-venv/bin/python] [--work DIR] [--json OUT.json]
+        [--oracle .oracle-venv/bin/python] [--work DIR] [--json OUT.json] [--shards BUILT]
 
 Builds the labels of ``ROOT`` (a GraspNet tree, e.g. ``make demo``'s or one written by
 ``graspnet-planar synth --models``) with ``rescore.model = MODEL``, exports every label the way a
@@ -51,7 +51,9 @@ class _Serial:
         return future
 
 
-def agreement(root: Path, scenes: list[int], camera: str, model: str, oracle: str, work: Path) -> dict[str, Any]:
+def agreement(
+    root: Path, scenes: list[int], camera: str, model: str, oracle: str, work: Path, shards: Path | None = None
+) -> dict[str, Any]:
     from benchmark.label_submission import write_label_submission
     from benchmark.protocol import get_protocol
     from benchmark.score import scene_view_grasps
@@ -63,15 +65,17 @@ def agreement(root: Path, scenes: list[int], camera: str, model: str, oracle: st
     from graspnet_planar.shards import ShardReader, read_manifest
     from graspnet_planar.sources.graspnet import GraspNetDataset
 
-    config = load_config(overrides=[f'rescore.model="{model}"'])
+    config = load_config(overrides=[f'rescore.model="{model}"'] if shards is None else [])
     protocol = get_protocol(config.rescore.protocol)
-    shards = work / f"shards-{model}"
     plans = plan_shards(root, camera, scenes, config)
-    t0 = time.perf_counter()
-    result = run_build(root, shards, plans, config, _Serial())  # type: ignore[arg-type]
-    if result.failed:
-        raise SystemExit(f"build failed: {result.failed}")
-    build_seconds = time.perf_counter() - t0
+    build_seconds = 0.0
+    if shards is None:  # build them here
+        shards = work / f"shards-{model}"
+        t0 = time.perf_counter()
+        result = run_build(root, shards, plans, config, _Serial())  # type: ignore[arg-type]
+        if result.failed:
+            raise SystemExit(f"build failed: {result.failed}")
+        build_seconds = time.perf_counter() - t0
     submission_dir = work / f"submission-{model}"
     write_label_submission(shards, submission_dir, camera=camera, overwrite=True)
     ds = GraspNetDataset(root)
@@ -134,6 +138,8 @@ def main() -> None:
                                                            str(REPO / ".oracle-venv" / "bin" / "python")))  # fmt: skip
     parser.add_argument("--work", type=Path, default=None, help="Folder for shards and submissions (default: temp)")
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--shards", type=Path, default=None,
+                        help="Judge these shards (built elsewhere, e.g. by an older version); no build")  # fmt: skip
     args = parser.parse_args()
     from graspnet_planar.ranges import parse_id_ranges
 
@@ -142,7 +148,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         work = args.work or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
-        for model in args.model or ["benchmark", "exact"]:
+        if args.shards is not None:
+            rows.append(agreement(args.root, scenes, args.camera, "given", args.oracle, work, args.shards))
+        for model in [] if args.shards is not None else args.model or ["benchmark", "exact"]:
             rows.append(agreement(args.root, scenes, args.camera, model, args.oracle, work))
     print(f"{'model':<10} {'labels':>7} {'views':>6}  graspnetAPI: {'free':>7} {'same μ':>7} {'±1 step':>7}"
           f"   ours: {'free':>7} {'same μ':>7}")  # fmt: skip
