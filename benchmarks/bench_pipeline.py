@@ -1,6 +1,7 @@
 """Label pipeline cost per view on one core: the vectorised stages against a naive per-grasp loop.
 
     .venv/bin/python benchmarks/bench_pipeline.py ROOT [--scene 0] [--camera realsense] [--naive 300]
+        [--model benchmark|exact]
 
 ROOT is a GraspNet tree, e.g. written by
 ``graspnet-planar synth ROOT --scenes 0 --objects-per-scene 10 --num-objects 10 --label-density full``.
@@ -27,19 +28,10 @@ from pathlib import Path
 import numpy as np
 from machine_info import machine
 
+from graspnet_planar.build import evaluator_poses, scene_models
 from graspnet_planar.config import load_config
-from graspnet_planar.conversions import planar_from_grasps6d
-from graspnet_planar.geometry.rotations import rigid_inverse
 from graspnet_planar.grasps import Grasps6D
-from graspnet_planar.pipeline import (
-    SceneGeometry,
-    build_view_labels,
-    reorient,
-    rescore,
-    select_grasps,
-    select_views,
-    source_grasps,
-)
+from graspnet_planar.pipeline import build_view_labels, select_grasps, select_views, source_grasps
 from graspnet_planar.sources.graspnet import GraspNetDataset
 
 
@@ -50,10 +42,11 @@ def main() -> None:
     parser.add_argument("--camera", default="realsense")
     parser.add_argument("--views", type=int, default=0, help="time only the first N selected views (0 = all)")
     parser.add_argument("--naive", type=int, default=300, help="grasps per view for the naive loop")
+    parser.add_argument("--model", choices=["benchmark", "exact"], default="benchmark", help="rescore.model")
     args = parser.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
-    config = load_config()
+    config = load_config(overrides=[f'rescore.model="{args.model}"'])
     ds = GraspNetDataset(Path(args.root))
     scene, camera = args.scene, args.camera
 
@@ -74,14 +67,19 @@ def main() -> None:
     pool = Grasps6D.concatenate(candidates)
     t_labels = time.perf_counter() - t0
     t0 = time.perf_counter()
-    models = [ds.model(int(i)) for i in ann.object_ids]
-    geometry = SceneGeometry(ann.object_ids.tolist(), [(m.vertices, m.faces) for m in models], object_to_table)
+    judged_ids = ds.annotation(scene, camera, 0).object_ids if args.model == "benchmark" else ann.object_ids
+    geometry = scene_models(ds, judged_ids.tolist(), object_to_table, config)
+    align, camera_poses = ds.cam0_wrt_table(scene, camera), ds.camera_poses(scene, camera)
     t_engines = time.perf_counter() - t0
 
     per_view, counts, naive_rate = [], [], []
     for view in views:
         t0 = time.perf_counter()
-        planar = build_view_labels(pool, cam_to_table[view], intrinsics, geometry, config)
+        poses = None
+        if args.model == "benchmark":
+            poses = evaluator_poses(ds.annotation(scene, camera, view).poses, align, camera_poses, len(judged_ids),
+                                    scene, view)  # fmt: skip
+        planar = build_view_labels(pool, cam_to_table[view], intrinsics, geometry, config, poses=poses)
         per_view.append(time.perf_counter() - t0)
         axis = cam_to_table[view][:3, 2]
         chosen = select_grasps(pool, axis, config.grasps.max_approach_deg)
@@ -91,9 +89,7 @@ def main() -> None:
         )
         t0 = time.perf_counter()
         for k in range(len(sample)):  # the same stages, one grasp at a time
-            one = rescore(reorient(sample[k], axis), geometry, config.rescore)
-            if len(one):
-                planar_from_grasps6d(one.transformed(rigid_inverse(cam_to_table[view])), intrinsics)
+            build_view_labels(sample[k : k + 1], cam_to_table[view], intrinsics, geometry, config, poses=poses)
         naive_rate.append((time.perf_counter() - t0) / max(len(sample), 1))
     rss_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
 
@@ -115,8 +111,10 @@ def main() -> None:
     print("| step | seconds |")
     print("|---|---|")
     print(f"| per scene: read + select labels of all objects | {t_labels:.2f} |")
-    print(f"| per scene: build the collision and ray-casting engines | {t_engines:.2f} |")
-    print(f"| per view: select, re-orient, re-score, project (median) | {median_view:.3f} |")
+    engines = "read the evaluator's models (points, SDF files)" if args.model == "benchmark" else "build the engines"
+    print(f"rescore.model = {args.model}")
+    print(f"| per scene: {engines} | {t_engines:.2f} |")
+    print(f"| per view: select, re-orient, project, round trip, re-score (median) | {median_view:.3f} |")
     print(f"| **per view, scene set-up amortised over {n} views** | **{median_view + setup_per_view:.3f}** |")
     print(f"| naive per-grasp loop, per view (median, extrapolated) | {naive_view:.2f} |")
     print()

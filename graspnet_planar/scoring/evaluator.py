@@ -52,8 +52,9 @@ _MAX_REACH = 1e6
 #: Samples per jaw the SDF march examines per pass (results do not depend on it; fewer passes
 #: suit the few grasps per object that reach force closure).
 SDF_BLOCK = 32
-#: Above this many grasps per object the workspace is not thinned to the grippers' boxes first
-#: (thinning changes no count; it only pays when a few grasps meet many points).
+#: Up to this many grasps per object the workspace is thinned to each gripper's box, above it to
+#: the box around all of them (thinning changes no count: a point outside every gripper's box is
+#: in no region; it makes the KD-tree and the candidate pairs smaller).
 _THIN_MAX_GRASPS = 64
 
 
@@ -151,19 +152,39 @@ def dexnet_frame(
     rotation: _FloatArray, translation: _FloatArray, depth: _FloatArray, pose: npt.NDArray[np.float32]
 ) -> tuple[_FloatArray, _FloatArray]:
     """Fingertip centres and closing axes in the object frame, as ``collision_detection`` builds
-    its dex-net grasps (one grasp at a time, the same numpy calls)."""
+    its dex-net grasps.
+
+    graspnetAPI does it one grasp at a time: ``center = np.dot(R, [depth, 0, 0]) + t``, then
+    ``transform_points(center, np.linalg.inv(obj_pose))`` and ``np.dot(obj_pose[:3, :3].T, R)[:, 1]``.
+    Here all at once with the same per-grasp operations: ``R[:, 0]·depth`` (the two zero terms of
+    the dot product add exactly), then one stacked ``np.matmul`` of the float32 inverse with each
+    homogeneous centre, a (4, 4) by (4, 1) product per grasp as in graspnetAPI (so the rounding is
+    the same; checked bit for bit against the per-grasp loop in ``tests/scoring/test_evaluator.py``).
+    """
     n = rotation.shape[0]
-    centers = np.empty((n, 3))
-    axes = np.empty((n, 3))
     inverse = np.linalg.inv(pose)  # float32, as np.linalg.inv(obj_pose) in graspnetAPI
-    for g in range(n):
-        r = np.ascontiguousarray(rotation[g])
-        center = np.array([depth[g], 0, 0]).reshape([3, 1])
-        center = np.dot(r, center).reshape([3])
-        center = (center + translation[g]).reshape([1, 3])
-        centers[g] = transform_points(center, inverse).reshape([3])
-        axes[g] = np.dot(pose[:3, :3].T, r)[:, 1]
-    return centers, axes
+    center = rotation[:, :, 0] * depth[:, None] + translation
+    homogeneous = np.concatenate([center, np.ones((n, 1))], axis=1)[:, :, None]
+    centers = np.matmul(np.broadcast_to(inverse, (n, 4, 4)), homogeneous)[:, :3, 0]
+    axes = np.matmul(pose[:3, :3].T[None], rotation)[:, :, 1]
+    return np.ascontiguousarray(centers, dtype=np.float64), np.ascontiguousarray(axes, dtype=np.float64)
+
+
+def _near_union_box(points: _FloatArray, grasps: Grasps6D, gripper: GripperSpec) -> _BoolArray:
+    """(m,) bool: the point lies, within 1e-9 m, in the axis-aligned box around every grasp's
+    gripper (fingers, palm, closing region); a point outside it is in no region of any grasp.
+    O(n + m): the cheap thinning for many grasps."""
+    tolerance = 1e-9
+    back = gripper.palm_back
+    front = np.maximum(grasps.depth, -gripper.finger_base)
+    center_local = np.zeros((len(grasps), 3))
+    center_local[:, 0] = (back + front) / 2.0
+    half_local = np.stack([(front - back) / 2.0, grasps.width / 2.0 + gripper.finger_thickness,
+                           np.full(len(grasps), gripper.finger_height / 2.0)], axis=1)  # fmt: skip
+    center = grasps.translation + np.einsum("nij,nj->ni", grasps.rotation, center_local)
+    half = np.einsum("nij,nj->ni", np.abs(grasps.rotation), half_local) * (1.0 + 1e-9) + tolerance
+    low, high = (center - half).min(axis=0), (center + half).max(axis=0)
+    return np.all((points >= low) & (points <= high), axis=1)
 
 
 def judge_object(
@@ -217,6 +238,8 @@ def judge_object(
                                 table_points[in_open_box(table_points, low, high)]])  # fmt: skip
     if check.size <= _THIN_MAX_GRASPS:
         workspace = workspace[_near_grippers(workspace, grasps[check], protocol.gripper)]
+    else:
+        workspace = workspace[_near_union_box(workspace, grasps[check], protocol.gripper)]
     checker = PointCollisionChecker(workspace, protocol.gripper, empty_threshold=protocol.empty_threshold)
     result = checker.check(grasps[check])
     collision[check], empty[check] = result.collision, result.empty
