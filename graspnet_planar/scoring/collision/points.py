@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import TYPE_CHECKING
 
@@ -277,7 +278,7 @@ class PointCollisionChecker:
         lengths = np.fromiter((len(a) for a in neighbours), dtype=np.int64, count=n)
         if lengths.sum() == 0:
             return np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
-        point_index = np.concatenate([np.asarray(a, dtype=np.int64) for a in neighbours])
+        point_index = np.fromiter(itertools.chain.from_iterable(neighbours), dtype=np.int64, count=int(lengths.sum()))
         grasp_index = np.repeat(np.arange(n), lengths)
 
         # (p − t) @ R per (grasp, point) pair, one gripper axis at a time: z first, since every
