@@ -60,7 +60,7 @@ FAMILIES: dict[str, tuple[str, list[str], float]] = {
     "ggcnn2": ("ggcnn2", ["data.scale=0.125", "train.lr=3e-3", "train.max_iters=150"], 0.2),
     "grconvnet": (
         "grconvnet",
-        ["data.scale=0.125", "model.channel_size=8", "model.dropout=0.0", "train.lr=3e-3", "train.max_iters=150"],
+        ["data.scale=0.125", "model.channel_size=8", "model.dropout=0.0", "train.lr=3e-3", "train.max_iters=200"],
         0.08,
     ),
 }
