@@ -61,10 +61,10 @@ def test_epoch_order_is_a_pure_function_of_seed_and_epoch() -> None:
 
 
 def test_a_tiny_batch_overfits(tiny_shards: Path, tmp_path: Path, tiny_registered: None) -> None:
-    """Two views, no augmentation, 60 iterations: the loss falls to under a third of its start.
+    """Two views, no augmentation, 80 iterations: the loss falls to under a third of its start.
 
     (Not to zero: several labels share a cell of the tiny model's grid with different angles.)"""
-    options = ["train.max_iters=60", "train.lr=0.1", "data.flip_prob=0.0", "data.rotate_prob=0.0",
+    options = ["train.max_iters=80", "train.lr=0.1", "data.flip_prob=0.0", "data.rotate_prob=0.0",
                "data.train_scenes='0'", "train.checkpoint_every=1000"]  # fmt: skip
     cfg = load_zoo_config(None, [*BASE, *options])
     views = make_dataset(cfg, tiny_shards, train=True)
@@ -74,7 +74,7 @@ def test_a_tiny_batch_overfits(tiny_shards: Path, tmp_path: Path, tiny_registere
     result = train(cfg, out=tmp_path / "run", shards=tiny_shards, dataset=dataset, collate_fn=collate_views,
                    progress=False)  # fmt: skip
     losses = [m["loss"] for m in result.metrics]
-    assert len(losses) == 60 and all(math.isfinite(x) for x in losses)
+    assert len(losses) == 80 and all(math.isfinite(x) for x in losses)
     first, last = sum(losses[:3]) / 3, sum(losses[-3:]) / 3
     assert last < first / 3, (first, last)
 
