@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 import math
 from typing import TYPE_CHECKING
 
@@ -124,7 +123,8 @@ class PointCollisionChecker:
         A grasp is empty if fewer than this many points lie in its closing region (≥ 0;
         graspnetAPI: 10).
     chunk_size : int
-        Grasps per batch; memory grows with ``chunk_size`` × the points within a gripper's reach.
+        Grasps per block (see :meth:`check`); memory grows with ``chunk_size`` × the points
+        near the block's grippers.
     """
 
     def __init__(
@@ -134,7 +134,7 @@ class PointCollisionChecker:
         *,
         approach_sweep: bool = False,
         empty_threshold: int = GRASPNET_EMPTY_THRESHOLD,
-        chunk_size: int = 512,
+        chunk_size: int = 256,
     ) -> None:
         from scipy.spatial import cKDTree
 
@@ -174,7 +174,7 @@ class PointCollisionChecker:
         gripper: GripperSpec = GripperSpec(),  # noqa: B008
         approach_sweep: bool = False,
         empty_threshold: int = GRASPNET_EMPTY_THRESHOLD,
-        chunk_size: int = 512,
+        chunk_size: int = 256,
     ) -> PointCollisionChecker:
         """A checker on graspnetAPI-style points of a mesh scene.
 
@@ -237,6 +237,17 @@ class PointCollisionChecker:
         -------
         CollisionResult
             (n,) ``collision`` and ``empty``.
+
+        Notes
+        -----
+        The grasps are sorted into blocks of ``chunk_size`` whose grippers lie close together
+        (same 1 cm cell of the box centre, then similar closing directions). Each block asks the
+        KD-tree once, for the ball around all its grippers, and keeps the points inside the
+        axis-aligned box around all of them; every (grasp, point) pair of the block is then tested
+        densely. The gripper-frame coordinates are computed with the same operations in the same
+        order as pair by pair (``(p − t) · R[:, axis]``, one axis at a time), so a point exactly on
+        a face gets the same verdict; the ball and the box are widened by 1e-9 relative to the
+        coordinates' size, far beyond their rounding, so no point that lies in a region is lost.
         """
         grasps = _validated_grasps(grasps)
         n = len(grasps)
@@ -245,57 +256,79 @@ class PointCollisionChecker:
         collision = np.zeros(n, dtype=bool)
         inner = np.zeros(n, dtype=np.int64)
         if self._tree is not None:
-            for start in range(0, n, self._chunk_size):
-                stop = min(start + self._chunk_size, n)
-                collision[start:stop], inner[start:stop] = self._check_chunk(grasps[start:stop])
+            frame = _GripperBoxes(grasps, self._gripper, self._approach_sweep)
+            for block in frame.blocks(self._chunk_size):
+                collision[block], inner[block] = self._check_block(grasps, frame, block)
         return CollisionResult(collision, inner < self._empty_threshold)
 
-    def _check_chunk(self, grasps: Grasps6D) -> tuple[_BoolArray, npt.NDArray[np.int64]]:
+    def _check_block(
+        self, grasps: Grasps6D, frame: _GripperBoxes, block: npt.NDArray[np.intp]
+    ) -> tuple[_BoolArray, npt.NDArray[np.int64]]:
+        """(b,) collision and closing-region counts of the grasps ``block`` (indices into grasps)."""
         spec = self._gripper
-        n = len(grasps)
-        rotation, translation = grasps.rotation, grasps.translation
-        width, depth = grasps.width, grasps.depth
+        b = block.size
+        no_hits = np.zeros(b, dtype=bool), np.zeros(b, dtype=np.int64)
+        tree = self._tree
+        if tree is None:
+            return no_hits
         # bounds of every region in the gripper frame, written as graspnetAPI writes them
         half_height = spec.finger_height / 2.0
         finger_back = -spec.finger_base
         palm_back = spec.palm_back
         sweep_back = palm_back - spec.approach_sweep
-        inner_y = width / 2.0
-        outer_y = width / 2.0 + spec.finger_thickness
 
-        # candidate points: within the bounding sphere of the gripper's bounding box
-        back = sweep_back if self._approach_sweep else palm_back
-        front = np.maximum(depth, finger_back)
-        center_local = np.zeros((n, 3))
-        center_local[:, 0] = (back + front) / 2.0
-        radius = np.sqrt(((front - back) / 2.0) ** 2 + outer_y**2 + half_height**2)
-        radius = radius * (1.0 + 1e-9) + 1e-12
-        center = translation + np.einsum("nij,nj->ni", rotation, center_local)
-        tree = self._tree
-        if tree is None:
-            return np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
-        neighbours = tree.query_ball_point(center, radius, return_sorted=False)
-        lengths = np.fromiter((len(a) for a in neighbours), dtype=np.int64, count=n)
-        if lengths.sum() == 0:
-            return np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
-        point_index = np.fromiter(itertools.chain.from_iterable(neighbours), dtype=np.int64, count=int(lengths.sum()))
-        grasp_index = np.repeat(np.arange(n), lengths)
+        # candidate points: in the ball around every gripper of the block, then in the box
+        # around all of them in the frame of the block's first gripper (both widened far beyond
+        # rounding); blocks hold grippers of similar direction, so that box is tight
+        center, radius = frame.center[block], frame.radius[block]
+        rotation = grasps.rotation[block]
+        middle = (center.min(axis=0) + center.max(axis=0)) / 2.0
+        with np.errstate(over="ignore", invalid="ignore"):
+            reach = float(np.sqrt(((center - middle) ** 2).sum(axis=1)).max() + radius.max())
+            # rotations are orthonormal only to their tolerance (float32 rows: ~1e-7): a point in
+            # a region lies within (1 + 4·defect) of the box a truly orthonormal frame would give
+            defect = float(np.abs(np.matmul(rotation.transpose(0, 2, 1), rotation) - np.eye(3)).max())
+            tolerance = 1e-9 * (1.0 + float(np.abs(middle).max()) + reach) + 8.0 * defect * float(radius.max())
+        if not math.isfinite(reach + tolerance):
+            candidates = self._points
+        else:
+            candidates = self._points[np.asarray(tree.query_ball_point(middle, reach + tolerance), dtype=np.intp)]
+        axes = rotation[0]
+        with np.errstate(over="ignore", invalid="ignore"):  # an overflowing box (inf − inf) crops nothing
+            offset = (center - middle) @ axes
+            half = np.einsum("nik,nk->ni", np.abs(np.matmul(axes.T[None], rotation)), frame.half_local[block])
+            low = (offset - half).min(axis=0) - tolerance
+            high = (offset + half).max(axis=0) + tolerance
+        low, high = np.where(np.isnan(low), -np.inf, low), np.where(np.isnan(high), np.inf, high)
+        local = (candidates - middle) @ axes
+        candidates = candidates[np.all((local > low) & (local < high), axis=1)]
+        if candidates.shape[0] == 0:
+            return no_hits
+        if b > 1 and b * candidates.shape[0] > _MAX_PAIRS:  # bound the dense arrays: halve the block
+            first = self._check_block(grasps, frame, block[: b // 2])
+            second = self._check_block(grasps, frame, block[b // 2 :])
+            return np.concatenate([first[0], second[0]]), np.concatenate([first[1], second[1]])
 
-        # (p − t) @ R per (grasp, point) pair, one gripper axis at a time: z first, since every
-        # region lies in the slab |z| < height/2 and most candidates do not
-        rel = self._points[point_index] - translation[grasp_index]
+        # (p − t) @ R for every pair of the block, one gripper axis at a time as pair by pair:
+        # z first, since every region lies in the slab |z| < height/2 and most pairs do not
+        translation = grasps.translation[block]
+        rel0 = candidates[None, :, 0] - translation[:, 0, None]
+        rel1 = candidates[None, :, 1] - translation[:, 1, None]
+        rel2 = candidates[None, :, 2] - translation[:, 2, None]
+        z = rel0 * rotation[:, 0, 2, None] + rel1 * rotation[:, 1, 2, None] + rel2 * rotation[:, 2, 2, None]
+        grasp_index, point_index = np.nonzero((z > -half_height) & (z < half_height))
+        if grasp_index.size == 0:
+            return no_hits
+        r0, r1, r2 = rel0[grasp_index, point_index], rel1[grasp_index, point_index], rel2[grasp_index, point_index]
 
         def coordinate(axis: int) -> _FloatArray:
             col = rotation[:, :, axis][grasp_index]
-            return rel[:, 0] * col[:, 0] + rel[:, 1] * col[:, 1] + rel[:, 2] * col[:, 2]
+            return r0 * col[:, 0] + r1 * col[:, 1] + r2 * col[:, 2]
 
-        z = coordinate(2)
-        slab = (z > -half_height) & (z < half_height)
-        grasp_index, rel = grasp_index[slab], rel[slab]
         x, y = coordinate(0), coordinate(1)
-        d = depth[grasp_index]
-        iy = inner_y[grasp_index]
-        oy = outer_y[grasp_index]
+        d = grasps.depth[block][grasp_index]
+        iy = (grasps.width[block] / 2.0)[grasp_index]
+        oy = (grasps.width[block] / 2.0 + spec.finger_thickness)[grasp_index]
 
         along_fingers = (x > finger_back) & (x < d)
         left = along_fingers & (y > -oy) & (y < -iy)
@@ -306,6 +339,45 @@ class PointCollisionChecker:
         if self._approach_sweep:
             hits |= (x > sweep_back) & (x < palm_back) & across
         inside = along_fingers & (y >= -iy) & (y <= iy)
-        collision = np.bincount(grasp_index[hits], minlength=n) > 0
-        inner = np.bincount(grasp_index[inside], minlength=n)
+        collision = np.bincount(grasp_index[hits], minlength=b) > 0
+        inner = np.bincount(grasp_index[inside], minlength=b)
         return collision, inner
+
+
+class _GripperBoxes:
+    """Each grasp's gripper box (every region: fingers, palm, closing region, and the sweep
+    where tested): centre in the scene frame, half-extents in the gripper frame, bounding-sphere
+    radius."""
+
+    def __init__(self, grasps: Grasps6D, spec: GripperSpec, approach_sweep: bool) -> None:
+        n = len(grasps)
+        back = spec.palm_back - spec.approach_sweep if approach_sweep else spec.palm_back
+        front = np.maximum(grasps.depth, -spec.finger_base)
+        half_local = np.stack(
+            [(front - back) / 2.0, grasps.width / 2.0 + spec.finger_thickness, np.full(n, spec.finger_height / 2.0)],
+            axis=1,
+        )
+        center_local = np.zeros((n, 3))
+        center_local[:, 0] = (back + front) / 2.0
+        with np.errstate(over="ignore", invalid="ignore"):
+            self.center = grasps.translation + np.einsum("nij,nj->ni", grasps.rotation, center_local)
+            self.radius = np.sqrt((half_local**2).sum(axis=1))
+        self.half_local = half_local
+        self._closing = grasps.rotation[:, :2, 1]
+
+    def blocks(self, size: int) -> list[npt.NDArray[np.intp]]:
+        """Index blocks of ``size`` grasps whose grippers lie close together: sorted by the 1 cm
+        cell of the box centre, then by the closing axis's direction in the scene's xy plane
+        (eight sectors of the half turn)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            cell = np.nan_to_num(np.floor(self.center / _BLOCK_CELL), nan=0.0, posinf=0.0, neginf=0.0)
+            angle = np.arctan2(self._closing[:, 1], self._closing[:, 0]) % np.pi
+        sector = np.floor(angle / (np.pi / 8.0))
+        order = np.lexsort((sector, cell[:, 2], cell[:, 1], cell[:, 0]))
+        return [order[start : start + size] for start in range(0, order.size, size)]
+
+
+#: Cell side (metres) by which grasps are sorted into blocks (changes no result, only speed).
+_BLOCK_CELL = 0.01
+#: Largest (grasp, point) pair count a block tests densely (8 bytes each per working array).
+_MAX_PAIRS = 1 << 21
