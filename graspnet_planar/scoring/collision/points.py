@@ -242,12 +242,14 @@ class PointCollisionChecker:
         -----
         The grasps are sorted into blocks of ``chunk_size`` whose grippers lie close together
         (same 1 cm cell of the box centre, then similar closing directions). Each block asks the
-        KD-tree once, for the ball around all its grippers, and keeps the points inside the
-        axis-aligned box around all of them; every (grasp, point) pair of the block is then tested
-        densely. The gripper-frame coordinates are computed with the same operations in the same
-        order as pair by pair (``(p − t) · R[:, axis]``, one axis at a time), so a point exactly on
-        a face gets the same verdict; the ball and the box are widened by 1e-9 relative to the
-        coordinates' size, far beyond their rounding, so no point that lies in a region is lost.
+        KD-tree once, for the ball around all its grippers, and keeps the points inside the box
+        around all of them in the frame of the block's first gripper; every (grasp, point) pair of
+        the block is then tested densely (a block with too many pairs is halved). The gripper-frame
+        coordinates are computed with the same operations in the same order as pair by pair
+        (``(p − t) · R[:, axis]``, one axis at a time), so a point exactly on a face gets the same
+        verdict; the ball and the box are widened by 1e-9 relative to the coordinates' size (far
+        beyond their rounding) plus 8× the rotations' orthonormality defect times the gripper's
+        radius, so no point that lies in a region is lost.
         """
         grasps = _validated_grasps(grasps)
         n = len(grasps)
