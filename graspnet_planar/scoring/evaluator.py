@@ -56,6 +56,10 @@ SDF_BLOCK = 32
 #: the box around all of them (thinning changes no count: a point outside every gripper's box is
 #: in no region; it makes the KD-tree and the candidate pairs smaller).
 _THIN_MAX_GRASPS = 64
+#: Up to this many (grasp, point) pairs per object the collision test checks every pair of the
+#: crop (no thinning, no KD-tree: the same counts, fewer numpy calls for the evaluator's few grasps
+#: per object).
+_EXHAUSTIVE_PAIRS = 1 << 17
 
 
 def transform_points(points: npt.NDArray[Any], trans: npt.NDArray[Any]) -> _FloatArray:
@@ -236,11 +240,16 @@ def judge_object(
     # (points outside every gripper's bounding box lie in no region, so no count changes)
     workspace = np.concatenate([scene_points[in_open_box(scene_points, low, high)],
                                 table_points[in_open_box(table_points, low, high)]])  # fmt: skip
-    if check.size <= _THIN_MAX_GRASPS:
+    exhaustive = check.size * workspace.shape[0] <= _EXHAUSTIVE_PAIRS
+    if exhaustive:
+        pass
+    elif check.size <= _THIN_MAX_GRASPS:
         workspace = workspace[_near_grippers(workspace, grasps[check], protocol.gripper)]
     else:
         workspace = workspace[_near_union_box(workspace, grasps[check], protocol.gripper)]
-    checker = PointCollisionChecker(workspace, protocol.gripper, empty_threshold=protocol.empty_threshold)
+    checker = PointCollisionChecker(
+        workspace, protocol.gripper, empty_threshold=protocol.empty_threshold, exhaustive=exhaustive
+    )
     result = checker.check(grasps[check])
     collision[check], empty[check] = result.collision, result.empty
     ok = check[result.ok]
@@ -376,7 +385,9 @@ class EvaluatorScene:
         stored_dtype : dtype
             The dtype the grasps reach the evaluator in (planar-v1 submissions: float32).
         """
-        from scipy.spatial import cKDTree
+        from graspnet_planar.kdtree import ckdtree
+
+        cKDTree = ckdtree()
 
         protocol = self.protocol
         n = len(grasps)

@@ -496,7 +496,8 @@ def test_importing_the_module_does_not_import_fcl_or_open3d():
 # point backend
 
 
-def test_points_match_scalar_reference(rng):
+@pytest.mark.parametrize("exhaustive", [False, True])
+def test_points_match_scalar_reference(rng, exhaustive):
     grasps = Grasps6D(
         rotation=random_rotations(rng, 120),
         translation=rng.uniform(-0.03, 0.03, (120, 3)),
@@ -505,7 +506,10 @@ def test_points_match_scalar_reference(rng):
     )
     points = rng.uniform(-0.1, 0.1, (600, 3))
     for sweep in (False, True):
-        got = PointCollisionChecker(points, approach_sweep=sweep, empty_threshold=2, chunk_size=17).check(grasps)
+        checker = PointCollisionChecker(
+            points, approach_sweep=sweep, empty_threshold=2, chunk_size=17, exhaustive=exhaustive
+        )
+        got = checker.check(grasps)
         want = reference_points_check(points, grasps, approach_sweep=sweep, empty_threshold=2)
         assert np.array_equal(got.collision, want.collision)
         assert np.array_equal(got.empty, want.empty)
@@ -539,10 +543,11 @@ def axis_aligned(width, depth) -> Grasps6D:
     ],
 )
 def test_points_boundaries_follow_graspnetapi(point, collision, inner):
-    checker = PointCollisionChecker(np.array([point]), empty_threshold=1)
-    result = checker.check(axis_aligned(0.05, 0.03))
-    assert result.collision.tolist() == [collision]
-    assert result.empty.tolist() == [not inner]
+    for exhaustive in (False, True):
+        checker = PointCollisionChecker(np.array([point]), empty_threshold=1, exhaustive=exhaustive)
+        result = checker.check(axis_aligned(0.05, 0.03))
+        assert result.collision.tolist() == [collision]
+        assert result.empty.tolist() == [not inner]
     want = reference_points_check(np.array([point]), axis_aligned(0.05, 0.03), empty_threshold=1)
     assert want.collision.tolist() == [collision] and want.empty.tolist() == [not inner]
 
@@ -563,11 +568,33 @@ def test_points_empty_threshold_counts_inner_points():
     assert PointCollisionChecker(inner[:0], empty_threshold=0).check(grasp).empty.tolist() == [False]
 
 
-def test_points_sweep_only_when_enabled():
+@pytest.mark.parametrize("exhaustive", [False, True])
+def test_points_sweep_only_when_enabled(exhaustive):
     behind = np.array([[-0.05, 0.0, 0.0]])
-    assert PointCollisionChecker(behind).check(axis_aligned(0.05, 0.03)).collision.tolist() == [False]
-    swept = PointCollisionChecker(behind, approach_sweep=True).check(axis_aligned(0.05, 0.03))
+    plain = PointCollisionChecker(behind, exhaustive=exhaustive).check(axis_aligned(0.05, 0.03))
+    assert plain.collision.tolist() == [False]
+    swept = PointCollisionChecker(behind, approach_sweep=True, exhaustive=exhaustive).check(axis_aligned(0.05, 0.03))
     assert swept.collision.tolist() == [True]
+
+
+def test_points_exhaustive_equals_tree_on_near_ties(rng):
+    """Points on the region boundaries (to the last bit) and grasps sharing them: the exhaustive
+    pairs and the KD-tree candidates give the same counts."""
+    grasps = Grasps6D(
+        rotation=np.repeat(random_rotations(rng, 30), 2, axis=0),
+        translation=np.repeat(rng.uniform(-0.2, 0.2, (30, 3)), 2, axis=0),
+        width=np.tile([0.05, 0.05 + 1e-17], 30),
+        depth=rng.choice([0.01, 0.02, 0.03], 60),
+    )
+    local = np.stack(np.meshgrid([-0.03, -0.02, 0.0, 0.01, 0.02, 0.03], [-0.035, -0.025, 0.0, 0.025, 0.035],
+                                 [-0.01, 0.0, 0.01], indexing="ij"), axis=-1).reshape(-1, 3)  # fmt: skip
+    points = np.concatenate([(local @ grasps.rotation[i].T) + grasps.translation[i] for i in range(0, 60, 7)])
+    points = np.concatenate([points, rng.uniform(-0.25, 0.25, (3000, 3))])
+    for sweep in (False, True):
+        tree = PointCollisionChecker(points, approach_sweep=sweep, empty_threshold=3).check(grasps)
+        every = PointCollisionChecker(points, approach_sweep=sweep, empty_threshold=3, exhaustive=True).check(grasps)
+        assert np.array_equal(tree.collision, every.collision) and np.array_equal(tree.empty, every.empty)
+        assert tree.collision.any() and (~tree.collision).any() and (~tree.empty).any()
 
 
 def test_points_chunking_is_invisible(rng):

@@ -125,6 +125,10 @@ class PointCollisionChecker:
         graspnetAPI: 10).
     chunk_size : int
         Grasps per batch; memory grows with ``chunk_size`` × the points within a gripper's reach.
+    exhaustive : bool
+        Test every (grasp, point) pair instead of the KD-tree's candidates (no tree is built):
+        the same result, faster for a few grasps against a few thousand points (memory grows with
+        ``chunk_size`` × m).
     """
 
     def __init__(
@@ -135,9 +139,8 @@ class PointCollisionChecker:
         approach_sweep: bool = False,
         empty_threshold: int = GRASPNET_EMPTY_THRESHOLD,
         chunk_size: int = 512,
+        exhaustive: bool = False,
     ) -> None:
-        from scipy.spatial import cKDTree
-
         pts = np.array(points, dtype=np.float64, copy=True)
         if pts.size == 0:
             pts = pts.reshape(0, 3)
@@ -155,7 +158,12 @@ class PointCollisionChecker:
         self._approach_sweep = bool(approach_sweep)
         self._empty_threshold = int(empty_threshold)
         self._chunk_size = int(chunk_size)
-        self._tree: cKDTree | None = cKDTree(pts) if pts.shape[0] else None
+        self._exhaustive = bool(exhaustive)
+        self._tree: cKDTree | None = None
+        if pts.shape[0] and not self._exhaustive:
+            from graspnet_planar.kdtree import ckdtree
+
+            self._tree = ckdtree()(pts)
 
     @property
     def points(self) -> _FloatArray:
@@ -244,7 +252,7 @@ class PointCollisionChecker:
             return _no_grasps()
         collision = np.zeros(n, dtype=bool)
         inner = np.zeros(n, dtype=np.int64)
-        if self._tree is not None:
+        if self._points.shape[0]:
             for start in range(0, n, self._chunk_size):
                 stop = min(start + self._chunk_size, n)
                 collision[start:stop], inner[start:stop] = self._check_chunk(grasps[start:stop])
@@ -257,28 +265,40 @@ class PointCollisionChecker:
         width, depth = grasps.width, grasps.depth
         # bounds of every region in the gripper frame, written as graspnetAPI writes them
         half_height = spec.finger_height / 2.0
-        finger_back = -spec.finger_base
-        palm_back = spec.palm_back
-        sweep_back = palm_back - spec.approach_sweep
         inner_y = width / 2.0
         outer_y = width / 2.0 + spec.finger_thickness
+        tree = self._tree
+        if tree is None:  # exhaustive: every (grasp, point) pair, broadcast as (n, m)
+            rel_all = self._points[None, :, :] - translation[:, None, :]
+
+            def coordinate_all(axis: int) -> _FloatArray:
+                col = rotation[:, :, axis]
+                first = rel_all[:, :, 0] * col[:, 0, None]
+                second = rel_all[:, :, 1] * col[:, 1, None]
+                return (first + second) + rel_all[:, :, 2] * col[:, 2, None]  # as the pairs' sum below
+
+            z_all = coordinate_all(2)
+            slab_all = (z_all > -half_height) & (z_all < half_height)
+            hits_all, inside_all = self._regions(
+                coordinate_all(0), coordinate_all(1), depth[:, None], inner_y[:, None], outer_y[:, None]
+            )
+            collided = np.asarray((hits_all & slab_all).any(axis=1), dtype=bool)
+            return collided, (inside_all & slab_all).sum(axis=1).astype(np.int64)
 
         # candidate points: within the bounding sphere of the gripper's bounding box
-        back = sweep_back if self._approach_sweep else palm_back
-        front = np.maximum(depth, finger_back)
+        back = spec.palm_back - spec.approach_sweep if self._approach_sweep else spec.palm_back
+        front = np.maximum(depth, -spec.finger_base)
         center_local = np.zeros((n, 3))
         center_local[:, 0] = (back + front) / 2.0
         radius = np.sqrt(((front - back) / 2.0) ** 2 + outer_y**2 + half_height**2)
         radius = radius * (1.0 + 1e-9) + 1e-12
         center = translation + np.einsum("nij,nj->ni", rotation, center_local)
-        tree = self._tree
-        if tree is None:
-            return np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
         neighbours = tree.query_ball_point(center, radius, return_sorted=False)
         lengths = np.fromiter((len(a) for a in neighbours), dtype=np.int64, count=n)
         if lengths.sum() == 0:
             return np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64)
-        point_index = np.fromiter(itertools.chain.from_iterable(neighbours), dtype=np.int64, count=int(lengths.sum()))
+        total = int(lengths.sum())
+        point_index = np.fromiter(itertools.chain.from_iterable(neighbours), dtype=np.int64, count=total)
         grasp_index = np.repeat(np.arange(n), lengths)
 
         # (p − t) @ R per (grasp, point) pair, one gripper axis at a time: z first, since every
@@ -292,11 +312,22 @@ class PointCollisionChecker:
         z = coordinate(2)
         slab = (z > -half_height) & (z < half_height)
         grasp_index, rel = grasp_index[slab], rel[slab]
-        x, y = coordinate(0), coordinate(1)
-        d = depth[grasp_index]
-        iy = inner_y[grasp_index]
-        oy = outer_y[grasp_index]
+        hits, inside = self._regions(
+            coordinate(0), coordinate(1), depth[grasp_index], inner_y[grasp_index], outer_y[grasp_index]
+        )
+        collision = np.bincount(grasp_index[hits], minlength=n) > 0
+        inner = np.bincount(grasp_index[inside], minlength=n)
+        return collision, inner
 
+    def _regions(
+        self, x: _FloatArray, y: _FloatArray, d: _FloatArray, iy: _FloatArray, oy: _FloatArray
+    ) -> tuple[_BoolArray, _BoolArray]:
+        """Gripper-frame ``(x, y)`` of points already in the slab ``|z| < height/2`` (any shape,
+        with depth, inner and outer half-widths broadcast to it) → (in a finger, the palm or the
+        sweep; in the closing region)."""
+        spec = self._gripper
+        finger_back = -spec.finger_base
+        palm_back = spec.palm_back
         along_fingers = (x > finger_back) & (x < d)
         left = along_fingers & (y > -oy) & (y < -iy)
         right = along_fingers & (y < oy) & (y > iy)
@@ -304,8 +335,6 @@ class PointCollisionChecker:
         palm = (x > palm_back) & (x < finger_back) & across
         hits = left | right | palm
         if self._approach_sweep:
-            hits |= (x > sweep_back) & (x < palm_back) & across
+            hits |= (x > palm_back - spec.approach_sweep) & (x < palm_back) & across
         inside = along_fingers & (y >= -iy) & (y <= iy)
-        collision = np.bincount(grasp_index[hits], minlength=n) > 0
-        inner = np.bincount(grasp_index[inside], minlength=n)
-        return collision, inner
+        return hits, inside
