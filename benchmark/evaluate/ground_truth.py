@@ -87,7 +87,9 @@ class SceneGroundTruth:
         SourceDataError
             If annotation 0 is missing or a view's XML lists fewer objects than annotation 0's.
         """
-        import scipy.spatial  # noqa: F401  (the KD-trees of every view: imported during set-up)
+        from graspnet_planar.kdtree import ckdtree
+
+        ckdtree()  # the KD-trees of every view: imported during set-up
 
         views = dataset.view_ids(scene, camera)
         if 0 not in views:
@@ -146,7 +148,9 @@ class SceneGroundTruth:
 
         Computed on each call (the evaluator asks once per view); the object holds no mutable state.
         """
-        from scipy.spatial import cKDTree
+        from graspnet_planar.kdtree import ckdtree
+
+        cKDTree = ckdtree()
 
         poses = self.object_poses[view]
         posed = [transform_points(points, poses[i]) for i, points in enumerate(self.model_points)]

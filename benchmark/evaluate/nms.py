@@ -250,7 +250,9 @@ def grasp_nms(grasps: Grasps6D, protocol: Protocol) -> _IntArray:
     resolved block by block in rank order, each block's surviving grasps querying their own
     neighbours, so memory stays bounded. Both give the same result.
     """
-    from scipy.spatial import cKDTree
+    from graspnet_planar.kdtree import ckdtree
+
+    cKDTree = ckdtree()
 
     n = len(grasps)
     if n == 0:

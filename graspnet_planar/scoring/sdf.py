@@ -490,9 +490,9 @@ class SignedDistanceField:
         surface = self._get("surface")
         cache = self._cache
         if cache.get("tree") is None:
-            from scipy.spatial import cKDTree
+            from graspnet_planar.kdtree import ckdtree
 
-            cache["tree"] = cKDTree(surface.astype(np.float64))
+            cache["tree"] = ckdtree()(surface.astype(np.float64))
         _, nearest = cache["tree"].query(g, k=1)
         node = surface[nearest]
         gap = self._to_object(node.astype(np.float64)) - self._to_object(g)

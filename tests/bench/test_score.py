@@ -139,3 +139,28 @@ def test_cli_score_cache_dir_is_honoured_and_gives_the_same_report(tiny_tree, la
     assert per_view[0] == per_view[1] == per_view[2]
     res = runner.invoke(main, [*base, "--no-cache", "--cache-dir", str(cache)])
     assert res.exit_code == 2 and "exclude" in res.output
+
+
+def test_scoring_imports_only_what_it_uses(tiny_tree, tmp_path):
+    """``bench score`` in a fresh interpreter: no torch, open3d, trimesh, dask, fcl, and not all of
+    scipy.spatial (only its compiled KD-tree, :mod:`graspnet_planar.kdtree`)."""
+    import subprocess
+    import sys
+
+    ds = GraspNetDataset(tiny_tree)
+    pred = tmp_path / "six"
+    with SubmissionWriter(pred, "graspnet-6dof", camera="kinect") as writer:
+        for view in ds.view_ids(0, "kinect"):
+            writer.write_view(0, "kinect", view, Grasps6D.concatenate(list(ds.view_grasps(0, "kinect", view))))
+    code = (
+        "import sys\n"
+        "from graspnet_planar.cli import main\n"
+        f"args = ['bench', 'score', '--root', {str(tiny_tree)!r}, '--camera', 'kinect', '--split', 'custom',"
+        f" '--scenes', '0', '--pred', {str(pred)!r}, '--protocol', 'graspnet-1billion-v1', '-j', '1',"
+        f" '--cache-dir', {str(tmp_path / 'cache')!r}]\n"
+        "try:\n    main(args)\nexcept SystemExit as exc:\n    assert not exc.code, exc.code\n"
+        "heavy = ['torch', 'open3d', 'trimesh', 'dask', 'fcl', 'scipy.spatial', 'scipy.spatial.transform']\n"
+        "print('LOADED', [m for m in heavy if m in sys.modules], 'scipy.spatial._ckdtree' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "LOADED [] True" in out.stdout, out.stdout + out.stderr
