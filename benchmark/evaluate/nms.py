@@ -269,8 +269,11 @@ def grasp_nms(grasps: Grasps6D, protocol: Protocol) -> _IntArray:
     suppresses = _SuppressionTest(grasps, t_thresh, r_thresh)
     removed = np.zeros(n, dtype=bool)
 
-    sample = np.linspace(0, n - 1, min(n, 256)).astype(np.int64)
-    expected = float(np.mean(tree.query_ball_point(points[sample], radius, p=norm, return_length=True))) * n / 2
+    if n * (n - 1) // 2 <= _MAX_PAIRS:  # every pair fits: no need to estimate how many there are
+        expected = 0.0
+    else:
+        sample = np.linspace(0, n - 1, min(n, 256)).astype(np.int64)
+        expected = float(np.mean(tree.query_ball_point(points[sample], radius, p=norm, return_length=True))) * n / 2
     if expected <= _MAX_PAIRS:
         pairs = tree.query_pairs(radius, p=norm, output_type="ndarray").astype(np.int64)
         swap = rank[pairs[:, 0]] > rank[pairs[:, 1]]  # orient each pair earlier rank → later rank
