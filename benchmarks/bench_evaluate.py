@@ -26,7 +26,11 @@ and of an in-process :func:`benchmark.score.score_scene` (the full (50, 6) array
 graspnetAPI's exactly.
 
     .venv/bin/python benchmarks/bench_evaluate.py --whole-process [--scene-views 64] [--objects 8]
-        [--per-view 1000] [--repeats 3]
+        [--per-view 1000] [--repeats 3] [--baseline OTHER_CHECKOUT ...]
+
+``--baseline`` times other checkouts of this repository (e.g. ``git archive COMMIT | tar -x``)
+with the same warm-cache command in the same rounds (each warmed once first, untimed), so a
+change's before and after share one run's load.
 """
 
 from __future__ import annotations
@@ -193,11 +197,20 @@ def whole_process(args: argparse.Namespace) -> None:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
     times: dict[str, list[tuple[float, float]]] = {"graspnetAPI": [], "ours, cold SDF cache": [],
                                                    "ours, warm SDF cache": []}  # fmt: skip
+    baselines = {f"baseline {path}, warm SDF cache": path for path in args.baseline}
+    base_envs = {}
+    for k, (name, path) in enumerate(baselines.items()):
+        times[name] = []
+        base_envs[name] = ({**os.environ, "PYTHONPATH": os.pathsep.join([str(path), os.environ.get("PYTHONPATH", "")])},
+                           str(work / f"cache_base_{k}"))  # fmt: skip
+        _timed([*ours_cmd, "--cache-dir", base_envs[name][1]], base_envs[name][0])  # fills its cache, untimed
     for i in range(args.repeats):
         times["graspnetAPI"].append(_timed(theirs_cmd))
         cache = work / f"cache_{i}"
         times["ours, cold SDF cache"].append(_timed([*ours_cmd, "--cache-dir", str(cache)], env))
         times["ours, warm SDF cache"].append(_timed([*ours_cmd, "--cache-dir", str(cache)], env))
+        for name, (other, base_cache) in base_envs.items():  # another checkout of this repository
+            times[name].append(_timed([*ours_cmd, "--cache-dir", base_cache], other))
         print(f"run {i + 1}: " + ", ".join(f"{k} {v[-1][0]:.2f} s" for k, v in times.items()), flush=True)
 
     theirs = dict(np.load(theirs_out))
@@ -251,6 +264,8 @@ def main() -> None:
     parser.add_argument("--objects", type=int, default=8, help="whole-process: objects of the synthetic scene")
     parser.add_argument("--per-view", type=int, default=1000, help="whole-process: predictions per view")
     parser.add_argument("--repeats", type=int, default=3, help="whole-process: runs of each, in turn")
+    parser.add_argument("--baseline", type=Path, nargs="*", default=[],
+                        help="whole-process: other checkouts of this repo, timed the same way (warm)")  # fmt: skip
     args = parser.parse_args()
     if args.whole_process:
         whole_process(args)
