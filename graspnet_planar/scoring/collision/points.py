@@ -159,6 +159,7 @@ class PointCollisionChecker:
         self._empty_threshold = int(empty_threshold)
         self._chunk_size = int(chunk_size)
         self._exhaustive = bool(exhaustive)
+        self._points_by_axis = np.ascontiguousarray(pts.T)  # (3, m): the exhaustive path's broadcasts
         self._tree: cKDTree | None = None
         if pts.shape[0] and not self._exhaustive:
             from graspnet_planar.kdtree import ckdtree
@@ -269,13 +270,15 @@ class PointCollisionChecker:
         outer_y = width / 2.0 + spec.finger_thickness
         tree = self._tree
         if tree is None:  # exhaustive: every (grasp, point) pair, broadcast as (n, m)
-            rel_all = self._points[None, :, :] - translation[:, None, :]
+            # p − t per component, each an (n, m) contiguous array (the same differences as below)
+            px, py, pz = self._points_by_axis
+            rx = px[None, :] - translation[:, 0, None]
+            ry = py[None, :] - translation[:, 1, None]
+            rz = pz[None, :] - translation[:, 2, None]
 
             def coordinate_all(axis: int) -> _FloatArray:
                 col = rotation[:, :, axis]
-                first = rel_all[:, :, 0] * col[:, 0, None]
-                second = rel_all[:, :, 1] * col[:, 1, None]
-                return (first + second) + rel_all[:, :, 2] * col[:, 2, None]  # as the pairs' sum below
+                return (rx * col[:, 0, None] + ry * col[:, 1, None]) + rz * col[:, 2, None]  # as the pairs' sum
 
             z_all = coordinate_all(2)
             slab_all = (z_all > -half_height) & (z_all < half_height)
