@@ -145,10 +145,14 @@ def _child_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def _timed(command: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
-    """(wall s, CPU s) of a subprocess pinned to one core; its output is discarded, failures raise."""
+def _timed(command: list[str], env: dict[str, str] | None = None, cwd: Path | None = None) -> tuple[float, float]:
+    """(wall s, CPU s) of a subprocess pinned to one core; its output is discarded, failures raise.
+
+    ``cwd``: ``python -m`` puts the working directory first on ``sys.path``, ahead of PYTHONPATH,
+    so a checkout's code is only the one imported when the command runs from that checkout."""
     cpu0, t0 = _child_cpu(), time.perf_counter()
-    done = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=one_core, env=env)
+    done = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, preexec_fn=one_core, env=env,
+                          cwd=cwd)  # fmt: skip
     wall, cpu = time.perf_counter() - t0, _child_cpu() - cpu0
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(command)} failed ({done.returncode}):\n{done.stderr.decode()[-3000:]}")
@@ -203,14 +207,14 @@ def whole_process(args: argparse.Namespace) -> None:
         times[name] = []
         base_envs[name] = ({**os.environ, "PYTHONPATH": os.pathsep.join([str(path), os.environ.get("PYTHONPATH", "")])},
                            str(work / f"cache_base_{k}"))  # fmt: skip
-        _timed([*ours_cmd, "--cache-dir", base_envs[name][1]], base_envs[name][0])  # fills its cache, untimed
+        _timed([*ours_cmd, "--cache-dir", base_envs[name][1]], base_envs[name][0], path)  # fills its cache, untimed
     for i in range(args.repeats):
         times["graspnetAPI"].append(_timed(theirs_cmd))
         cache = work / f"cache_{i}"
-        times["ours, cold SDF cache"].append(_timed([*ours_cmd, "--cache-dir", str(cache)], env))
-        times["ours, warm SDF cache"].append(_timed([*ours_cmd, "--cache-dir", str(cache)], env))
+        times["ours, cold SDF cache"].append(_timed([*ours_cmd, "--cache-dir", str(cache)], env, REPO))
+        times["ours, warm SDF cache"].append(_timed([*ours_cmd, "--cache-dir", str(cache)], env, REPO))
         for name, (other, base_cache) in base_envs.items():  # another checkout of this repository
-            times[name].append(_timed([*ours_cmd, "--cache-dir", base_cache], other))
+            times[name].append(_timed([*ours_cmd, "--cache-dir", base_cache], other, baselines[name]))
         print(f"run {i + 1}: " + ", ".join(f"{k} {v[-1][0]:.2f} s" for k, v in times.items()), flush=True)
 
     theirs = dict(np.load(theirs_out))
