@@ -27,3 +27,16 @@ def test_ckdtree_after_scipy_spatial_is_the_same_class():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["True"], out.stdout + out.stderr
+
+
+def test_ckdtree_falls_back_to_the_ordinary_import():
+    """A scipy without the compiled module where we look: the ordinary import, same class."""
+    code = (
+        "import importlib.machinery, sys\n"
+        "importlib.machinery.EXTENSION_SUFFIXES[:] = ['.not-there']\n"
+        "from graspnet_planar.kdtree import ckdtree\n"
+        "cls = ckdtree()\n"
+        "print('scipy.spatial' in sys.modules, cls.__name__)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["True", "cKDTree"], out.stdout + out.stderr
