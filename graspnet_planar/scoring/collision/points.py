@@ -125,6 +125,10 @@ class PointCollisionChecker:
     chunk_size : int
         Grasps per block (see :meth:`check`); memory grows with ``chunk_size`` × the points
         near the block's grippers.
+    exhaustive : bool
+        Test every (grasp, point) pair instead of the KD-tree's candidates (no tree is built):
+        the same result, faster for a few grasps against a few thousand points (memory grows with
+        ``chunk_size`` × m).
     """
 
     def __init__(
@@ -135,9 +139,8 @@ class PointCollisionChecker:
         approach_sweep: bool = False,
         empty_threshold: int = GRASPNET_EMPTY_THRESHOLD,
         chunk_size: int = 256,
+        exhaustive: bool = False,
     ) -> None:
-        from scipy.spatial import cKDTree
-
         pts = np.array(points, dtype=np.float64, copy=True)
         if pts.size == 0:
             pts = pts.reshape(0, 3)
@@ -155,7 +158,13 @@ class PointCollisionChecker:
         self._approach_sweep = bool(approach_sweep)
         self._empty_threshold = int(empty_threshold)
         self._chunk_size = int(chunk_size)
-        self._tree: cKDTree | None = cKDTree(pts) if pts.shape[0] else None
+        self._exhaustive = bool(exhaustive)
+        self._points_by_axis = np.ascontiguousarray(pts.T)  # (3, m): the exhaustive path's broadcasts
+        self._tree: cKDTree | None = None
+        if pts.shape[0] and not self._exhaustive:
+            from graspnet_planar.kdtree import ckdtree
+
+            self._tree = ckdtree()(pts)
 
     @property
     def points(self) -> _FloatArray:
@@ -257,7 +266,13 @@ class PointCollisionChecker:
             return _no_grasps()
         collision = np.zeros(n, dtype=bool)
         inner = np.zeros(n, dtype=np.int64)
-        if self._tree is not None:
+        if self._points.shape[0] == 0:
+            pass
+        elif self._tree is None:  # exhaustive
+            for start in range(0, n, self._chunk_size):
+                stop = min(start + self._chunk_size, n)
+                collision[start:stop], inner[start:stop] = self._check_exhaustive(grasps[start:stop])
+        else:
             frame = _GripperBoxes(grasps, self._gripper, self._approach_sweep)
             for block in frame.blocks(self._chunk_size):
                 collision[block], inner[block] = self._check_block(grasps, frame, block)
@@ -275,10 +290,6 @@ class PointCollisionChecker:
             return no_hits
         # bounds of every region in the gripper frame, written as graspnetAPI writes them
         half_height = spec.finger_height / 2.0
-        finger_back = -spec.finger_base
-        palm_back = spec.palm_back
-        sweep_back = palm_back - spec.approach_sweep
-
         # candidate points: in the ball around every gripper of the block, then in the box
         # around all of them in the frame of the block's first gripper (both widened far beyond
         # rounding); blocks hold grippers of similar direction, so that box is tight
@@ -331,7 +342,45 @@ class PointCollisionChecker:
         d = grasps.depth[block][grasp_index]
         iy = (grasps.width[block] / 2.0)[grasp_index]
         oy = (grasps.width[block] / 2.0 + spec.finger_thickness)[grasp_index]
+        hits, inside = self._regions(x, y, d, iy, oy)
+        collision = np.bincount(grasp_index[hits], minlength=b) > 0
+        inner = np.bincount(grasp_index[inside], minlength=b)
+        return collision, inner
 
+    def _check_exhaustive(self, grasps: Grasps6D) -> tuple[_BoolArray, npt.NDArray[np.int64]]:
+        """(n,) collision and closing-region counts, every (grasp, point) pair broadcast as (n, m)."""
+        spec = self._gripper
+        rotation, translation = grasps.rotation, grasps.translation
+        half_height = spec.finger_height / 2.0
+        inner_y = grasps.width / 2.0
+        outer_y = grasps.width / 2.0 + spec.finger_thickness
+        # p − t per component, each an (n, m) contiguous array (the same differences as pair by pair)
+        px, py, pz = self._points_by_axis
+        rx = px[None, :] - translation[:, 0, None]
+        ry = py[None, :] - translation[:, 1, None]
+        rz = pz[None, :] - translation[:, 2, None]
+
+        def coordinate_all(axis: int) -> _FloatArray:
+            col = rotation[:, :, axis]
+            return (rx * col[:, 0, None] + ry * col[:, 1, None]) + rz * col[:, 2, None]  # as the pairs' sum
+
+        z_all = coordinate_all(2)
+        slab_all = (z_all > -half_height) & (z_all < half_height)
+        hits_all, inside_all = self._regions(
+            coordinate_all(0), coordinate_all(1), grasps.depth[:, None], inner_y[:, None], outer_y[:, None]
+        )
+        collided = np.asarray((hits_all & slab_all).any(axis=1), dtype=bool)
+        return collided, (inside_all & slab_all).sum(axis=1).astype(np.int64)
+
+    def _regions(
+        self, x: _FloatArray, y: _FloatArray, d: _FloatArray, iy: _FloatArray, oy: _FloatArray
+    ) -> tuple[_BoolArray, _BoolArray]:
+        """Gripper-frame ``(x, y)`` of points already in the slab ``|z| < height/2`` (any shape,
+        with depth, inner and outer half-widths broadcast to it) → (in a finger, the palm or the
+        sweep; in the closing region)."""
+        spec = self._gripper
+        finger_back = -spec.finger_base
+        palm_back = spec.palm_back
         along_fingers = (x > finger_back) & (x < d)
         left = along_fingers & (y > -oy) & (y < -iy)
         right = along_fingers & (y < oy) & (y > iy)
@@ -339,11 +388,9 @@ class PointCollisionChecker:
         palm = (x > palm_back) & (x < finger_back) & across
         hits = left | right | palm
         if self._approach_sweep:
-            hits |= (x > sweep_back) & (x < palm_back) & across
+            hits |= (x > palm_back - spec.approach_sweep) & (x < palm_back) & across
         inside = along_fingers & (y >= -iy) & (y <= iy)
-        collision = np.bincount(grasp_index[hits], minlength=b) > 0
-        inner = np.bincount(grasp_index[inside], minlength=b)
-        return collision, inner
+        return hits, inside
 
 
 class _GripperBoxes:
