@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from graspnet_planar.fileio import AtomicFile
+from graspnet_planar.fileio import read_npz, write_bytes_atomic, write_npz_atomic
 
 __all__ = ["CACHE_ENV_VAR", "ArrayCache", "default_cache"]
 
@@ -159,8 +159,7 @@ class ArrayCache:
     def _read_entry(self, kind: str, digest: str) -> Arrays | None:
         path = self.entry_path(kind, digest)
         try:
-            with open(path, "rb") as file, np.load(file, allow_pickle=False) as npz:  # our handle: closed on errors
-                arrays = {name: npz[name] for name in npz.files}
+            arrays = read_npz(path)
             if str(arrays.pop(_DIGEST_KEY)) != digest:
                 raise ValueError("the entry records another source digest")
         except FileNotFoundError:
@@ -173,24 +172,14 @@ class ArrayCache:
         return arrays
 
     def _write_entry(self, kind: str, digest: str, arrays: Arrays) -> None:
-        import io
-
-        buffer = io.BytesIO()
-        named: dict[str, Any] = {**arrays, _DIGEST_KEY: np.array(digest)}
-        np.savez(buffer, **named)
-        self._write_atomic(self.entry_path(kind, digest), buffer.getvalue())
+        path = self.entry_path(kind, digest)
+        try:
+            write_npz_atomic(path, {**arrays, _DIGEST_KEY: np.array(digest)})
+        except OSError as exc:
+            log.warning("cannot write the cache file %s (%s); continuing without it", path, exc)
 
     def _write_atomic(self, path: Path, data: bytes) -> None:
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            out = AtomicFile(path, unique_tmp=True)
+            write_bytes_atomic(path, data)
         except OSError as exc:
             log.warning("cannot write the cache file %s (%s); continuing without it", path, exc)
-            return
-        try:
-            out.file.write(data)
-            out.commit()
-        except OSError as exc:
-            log.warning("cannot write the cache file %s (%s); continuing without it", path, exc)
-        finally:
-            out.discard()

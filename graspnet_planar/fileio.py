@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
+
+import numpy as np
+import numpy.typing as npt
 
 from graspnet_planar.errors import OutputError
 
-__all__ = ["AtomicFile", "fsync_dir", "write_text_atomic"]
+__all__ = ["AtomicFile", "fsync_dir", "read_npz", "write_bytes_atomic", "write_npz_atomic", "write_text_atomic"]
 
 
 def fsync_dir(path: Path) -> None:
@@ -94,3 +99,50 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
         tmp.unlink(missing_ok=True)
         raise OutputError(f"{path}: cannot write ({exc})") from exc
     return path
+
+
+def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` (parents created) through a uniquely named temporary file and a
+    rename, so several processes may write the same file at once: the last rename wins, whole.
+
+    Raises
+    ------
+    OSError
+        The file cannot be written (an :class:`~graspnet_planar.errors.OutputError` naming it when
+        the temporary file cannot be created); nothing is left behind.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = AtomicFile(path, unique_tmp=True)
+    try:
+        out.file.write(data)
+        out.commit()
+    finally:
+        out.discard()
+
+
+def write_npz_atomic(path: str | os.PathLike[str], arrays: Mapping[str, Any]) -> None:
+    """Write ``arrays`` as an uncompressed ``.npz`` with :func:`write_bytes_atomic` (the cache entries'
+    format: readers see no entry or a whole one)."""
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    write_bytes_atomic(path, buffer.getvalue())
+
+
+def read_npz(path: str | os.PathLike[str]) -> dict[str, npt.NDArray[Any]]:
+    """Every array of the ``.npz`` at ``path``, read through our own handle (closed whatever happens;
+    ``np.load`` given a path leaks it on a corrupt archive), no pickles.
+
+    Raises
+    ------
+    FileNotFoundError
+        No file there.
+    OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile
+        Not a whole ``.npz`` archive (truncated, a flipped byte caught by the zip CRC, a ``.npy``).
+    """
+    with open(path, "rb") as file:
+        archive = np.load(file, allow_pickle=False)
+        if not isinstance(archive, np.lib.npyio.NpzFile):
+            raise ValueError("not an .npz archive")
+        with archive:
+            return {name: archive[name] for name in archive.files}

@@ -126,37 +126,29 @@ class _Prepared:
     _ARRAYS = ("rgb", "depth_raw", "depth", "grasps", "intrinsics", "scale", "valid_size")
 
     def save(self, path: Path) -> None:
-        from graspnet_planar.fileio import AtomicFile
+        from graspnet_planar.fileio import write_npz_atomic
 
-        path.parent.mkdir(parents=True, exist_ok=True)
-        out = AtomicFile(path)
-        try:
-            np.savez(
-                out.file,
-                rgb=self.rgb.numpy(),
-                depth_raw=self.depth_raw.numpy(),
-                depth=self.depth.numpy(),
-                grasps=self.grasps.numpy(),
-                intrinsics=np.array(json.dumps(dataclasses.asdict(self.intrinsics))),
-                scale=np.array(self.scale, dtype=np.float64),
-                valid_size=np.array(self.valid_size, dtype=np.int64),
-            )
-            out.commit()
-        except BaseException:
-            out.discard()
-            raise
+        write_npz_atomic(
+            path,
+            {
+                "rgb": self.rgb.numpy(),
+                "depth_raw": self.depth_raw.numpy(),
+                "depth": self.depth.numpy(),
+                "grasps": self.grasps.numpy(),
+                "intrinsics": np.array(json.dumps(dataclasses.asdict(self.intrinsics))),
+                "scale": np.array(self.scale, dtype=np.float64),
+                "valid_size": np.array(self.valid_size, dtype=np.int64),
+            },
+        )
 
     @classmethod
     def load(cls, path: Path) -> _Prepared:
         """Read an entry; ``ValueError`` (or ``OSError``, ``KeyError``...) when it is not a whole one."""
         from graspnet_planar.camera import CameraIntrinsics
+        from graspnet_planar.fileio import read_npz
 
-        with open(path, "rb") as file:
-            z = np.load(file, allow_pickle=False)
-            if not isinstance(z, np.lib.npyio.NpzFile):
-                raise ValueError("not an .npz archive")
-            with z:
-                arrays = {name: z[name] for name in cls._ARRAYS}
+        stored = read_npz(path)
+        arrays = {name: stored[name] for name in cls._ARRAYS}
         rgb, depth_raw, depth, grasps = (arrays[n] for n in ("rgb", "depth_raw", "depth", "grasps"))
         if rgb.ndim != 3 or rgb.shape[0] != 3 or depth.shape != (1, *rgb.shape[1:]) or depth_raw.shape != depth.shape:
             raise ValueError(f"image shapes {rgb.shape}, {depth_raw.shape}, {depth.shape} do not match")
