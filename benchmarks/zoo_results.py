@@ -31,6 +31,7 @@ import json
 import math
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import time
@@ -39,6 +40,9 @@ from pathlib import Path
 from typing import Any
 
 from machine_info import machine
+
+#: In a unit's run folder: the recipe hash trained there (a changed recipe trains afresh).
+UNIT_NAME = "unit.json"
 
 #: The paper's AP (percent) per row and camera: (seen, similar, novel). Table II gives RealSense and
 #: Kinect; the ablation tables IV and V give RealSense only.
@@ -213,6 +217,15 @@ def unit_config(row: Row, seed: int, overrides: list[str], bench: Benchmark, tra
                                         "train.device='cpu'", *overrides])  # fmt: skip
 
 
+def unit_hash(row: Row, seed: int | None, ctx: dict[str, Any]) -> str:
+    """The recipe hash a stored unit of ``row`` at ``seed`` (None: untrained, seed 0) must carry."""
+    from model_zoo.config import recipe_hash
+
+    source = ROW_BY_KEY[row.cd_of] if row.cd_of else row
+    return str(recipe_hash(unit_config(source, 0 if seed is None else seed, ctx["overrides"], ctx["bench"],
+                                       ctx["train"])))  # fmt: skip
+
+
 def loss_curve(run: Path) -> list[list[float]]:
     from model_zoo.train import METRICS_NAME
 
@@ -244,9 +257,19 @@ def run_unit(row: Row, seed: int, ctx: dict[str, Any]) -> dict[str, Any]:
     source = ROW_BY_KEY[row.cd_of] if row.cd_of else row
     config = unit_config(source, seed, ctx["overrides"], bench, ctx["train"])
     run = out / "runs" / source.recipe / f"seed{seed}"
+    expected = recipe_hash(config)
+    marker = run / UNIT_NAME
+    if marker.is_file() and (old := read_json(marker).get("recipe_hash")) != expected:
+        # another recipe trained here (an edited recipe or --set): keep it aside, train afresh
+        aside = run.with_name(f"{run.name}.{old}")
+        shutil.rmtree(aside, ignore_errors=True)
+        run.rename(aside)
+        print(f"{row.key} seed {seed}: {run} holds recipe {old}, not {expected}: moved to {aside}", flush=True)
     t0 = time.perf_counter()
     timing = run / "seconds.json"
     if not (run / FINAL_NAME).is_file():
+        run.mkdir(parents=True, exist_ok=True)
+        write_json(marker, {"recipe_hash": expected})
         resumed = latest_checkpoint(run) is not None
         print(f"{row.key} seed {seed}: training {config.name} (recipe {recipe_hash(config)}) -> {run}", flush=True)
         train(config, out=run, shards=ctx["shards"], resume=resumed)
@@ -568,7 +591,15 @@ def main() -> int:
             for seed in [None, *args.seeds]:
                 path = out / "results" / row.key / ("untrained.json" if seed is None else f"seed{seed}.json")
                 if path.is_file():
-                    continue
+                    stored = read_json(path).get("recipe_hash")
+                    expected = unit_hash(row, seed, ctx)
+                    if stored == expected:
+                        continue
+                    # a result of another recipe (edited, or other --set): never reported as this one
+                    aside = path.with_name(f"{path.stem}.{stored}.json")
+                    path.replace(aside)
+                    print(f"{row.key}: {path.name} was recipe {stored}, not {expected}: moved to {aside.name}",
+                          flush=True)
                 over = args.max_minutes is not None and time.perf_counter() - t_start > 60 * args.max_minutes
                 if over and units:  # every call does at least one unit
                     stopped = True

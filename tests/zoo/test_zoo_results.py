@@ -1,7 +1,8 @@
 """The CPU ranking benchmark's command (``benchmarks/zoo_results.py``) end to end on the tiny tree:
 two seeds of one row trained for a few iterations, the untrained row, the label bound, the JSON
 schema docs/results/cpu-benchmark.json promises, the generated markdown and plots, and resuming
-(a stored unit is not run again; ``--max-minutes`` stops after a unit)."""
+(a stored unit is not run again; ``--max-minutes`` stops after a unit; a unit of another recipe is
+never reported as this one)."""
 
 from __future__ import annotations
 
@@ -55,3 +56,13 @@ def test_zoo_results_writes_the_schema_and_resumes(tiny_tree: Path, tiny_shards:
 
     third = run(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "1")
     assert "training" not in third  # everything stored
+
+    # another recipe (here one more iteration): stored units and run folders of the old one are set
+    # aside, never reused or reported as the new one
+    fourth = run(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "--set", "train.max_iters=5")
+    assert fourth.count("training") == 1 and "moved to" in fourth
+    (row,) = json.loads((docs / "results" / "cpu-benchmark.json").read_text())["rows"]
+    assert row["iterations"] == 5 and row["seeds"] == [0]
+    aside = [p.name for p in (out / "results" / "ggcnn2").iterdir()]
+    assert any(name.startswith("seed0.") and name != "seed0.json" for name in aside), aside
+    assert any(p.name.startswith("seed0.") for p in (out / "runs" / "cpu_ggcnn2").iterdir())
