@@ -19,7 +19,9 @@ Whole-process mode (``--whole-process``): the wall time a user waits. A syntheti
 view as a ``graspnet-6dof`` submission; in turn, ``--repeats`` times: graspnetAPI (the oracle
 script, a fresh interpreter: imports, ``eval_scene``'s set-up, its loop over every view, the
 result written), ``graspnet-planar bench score`` with an empty SDF cache folder (cold: parses the
-text ``.sdf`` files and fills the cache) and the same command again with the filled cache (warm).
+text ``.sdf`` files and fills the cache), the same command again with the filled cache (warm), and
+the warm command on one prediction per view (the floor: start-up, ground truth and file reading,
+with almost no per-view work; graspnetAPI's time over it bounds what any per-view speed-up reaches).
 Each is a subprocess pinned to one core, single-threaded BLAS; medians of wall time and of CPU
 time (user + system of the child). Every view's P@k of our subprocess's report (AP_μ, P@1, P@50)
 and of an in-process :func:`benchmark.score.score_scene` (the full (50, 6) array) must equal
@@ -57,6 +59,9 @@ from machine_info import machine
 REPO = Path(__file__).resolve().parents[1]
 ORACLE_SCRIPT = REPO / "tests" / "oracle" / "graspnetapi_eval.py"
 SCENE, CAMERA = 0, "realsense"
+
+#: The whole-process row of fixed costs: our command on one prediction per view, warm SDF cache.
+FLOOR = "ours, warm, 1 prediction per view (fixed costs)"
 
 
 def one_core() -> None:
@@ -190,6 +195,12 @@ def whole_process(args: argparse.Namespace) -> None:
     with SubmissionWriter(pred, "graspnet-6dof", camera=CAMERA) as writer:
         for view in views:
             writer.write_view(SCENE, CAMERA, view, predictions(root, view, args.per_view, rng))
+    # the floor: the same command on one prediction per view (start-up, ground truth, reading the
+    # files; almost no per-view work) bounds what any per-view speed-up can reach
+    floor_pred = work / "pred_floor"
+    with SubmissionWriter(floor_pred, "graspnet-6dof", camera=CAMERA) as writer:
+        for view in views:
+            writer.write_view(SCENE, CAMERA, view, predictions(root, view, 1, rng))
     # graspnetAPI reads DUMP/scene_XXXX/CAMERA/NNNN.npy: the submission folder is such a dump
     theirs_out = work / "theirs.npz"
     theirs_cmd = [args.oracle, str(ORACLE_SCRIPT), "eval", str(root), CAMERA, str(SCENE), str(pred), str(theirs_out),
@@ -200,7 +211,7 @@ def whole_process(args: argparse.Namespace) -> None:
                 GRASPNET_1BILLION_V1.name, "--json", str(ours_json), "-j", "1"]  # fmt: skip
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
     times: dict[str, list[tuple[float, float]]] = {"graspnetAPI": [], "ours, cold SDF cache": [],
-                                                   "ours, warm SDF cache": []}  # fmt: skip
+                                                   "ours, warm SDF cache": [], FLOOR: []}  # fmt: skip
     baselines = {f"baseline {path}, warm SDF cache": path for path in args.baseline}
     base_envs = {}
     for k, (name, path) in enumerate(baselines.items()):
@@ -213,6 +224,9 @@ def whole_process(args: argparse.Namespace) -> None:
         cache = work / f"cache_{i}"
         times["ours, cold SDF cache"].append(_timed([*ours_cmd, "--cache-dir", str(cache)], env, REPO))
         times["ours, warm SDF cache"].append(_timed([*ours_cmd, "--cache-dir", str(cache)], env, REPO))
+        floor_cmd = [str(floor_pred) if part == str(pred) else part for part in ours_cmd]
+        floor_cmd[floor_cmd.index("--json") + 1] = str(work / "floor.json")
+        times[FLOOR].append(_timed([*floor_cmd, "--cache-dir", str(cache)], env, REPO))
         for name, (other, base_cache) in base_envs.items():  # another checkout of this repository
             times[name].append(_timed([*ours_cmd, "--cache-dir", base_cache], other, baselines[name]))
         print(f"run {i + 1}: " + ", ".join(f"{k} {v[-1][0]:.2f} s" for k, v in times.items()), flush=True)
@@ -247,6 +261,8 @@ def whole_process(args: argparse.Namespace) -> None:
     for name, (wall, cpu) in med.items():
         print(f"| {name} | {wall:.2f} | {cpu:.2f} | **{base_wall / wall:.1f}×** | {base_cpu / cpu:.1f}× |")
     print()
+    print(f"the floor row scores 1 prediction per view: with no per-view work at all, ours could be at most "
+          f"{base_cpu / med[FLOOR][1]:.1f}× graspnetAPI (CPU) on this machine and load")
     print(f"per-view P@k identical to graspnetAPI: {'yes, all ' + str(len(views)) if not mismatched else 'NO'}"
           + (f" (differ: {mismatched})" if mismatched else ""))  # fmt: skip
     if mismatched:
