@@ -47,8 +47,9 @@ def main() -> None:
     from benchmark.score import scene_view_grasps
     from benchmark.submission import Submission
     from graspnet_planar.cache import default_cache
+    from graspnet_planar.scoring import evaluator
     from graspnet_planar.scoring.collision.points import PointCollisionChecker
-    from graspnet_planar.scoring.sdf import SdfContactFinder
+    from graspnet_planar.scoring.sdf import StackedSdfContactFinder
     from graspnet_planar.sources.graspnet import GraspNetDataset
 
     protocol = GRASPNET_1BILLION_V1
@@ -82,9 +83,10 @@ def main() -> None:
     timed(SceneGroundTruth, "posed_models", "  posed model points + KD-tree")
     timed(view, "nearest_object", "  assignment to objects")
     timed(view, "transform_points", "  table transform")
-    timed(view, "judge_object", "  judge_object (crops, collision, force closure)")
-    timed(PointCollisionChecker, "check", "    collision check")
-    timed(SdfContactFinder, "find_contacts", "    SDF contact search")
+    timed(view, "judge_objects", "  judge_objects (crops, collision, force closure)")
+    timed(evaluator, "collide_object", "    crops + collision, per object")
+    timed(PointCollisionChecker, "check", "      collision check")
+    timed(StackedSdfContactFinder, "find_contacts", "    SDF contact search (all objects at once)")
 
     best: dict[str, float] | None = None
     reference = None

@@ -10,6 +10,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -18,8 +19,8 @@ import numpy.typing as npt
 from benchmark.protocol import Protocol
 from graspnet_planar.arrays import readonly
 from graspnet_planar.errors import SourceDataError
-from graspnet_planar.scoring.evaluator import EvaluatorScene, transform_points
-from graspnet_planar.scoring.sdf import SdfContactFinder
+from graspnet_planar.scoring.evaluator import EvaluatorScene, stacked_contact_finder, transform_points
+from graspnet_planar.scoring.sdf import SdfContactFinder, StackedSdfContactFinder
 from graspnet_planar.sources.graspnet import GraspNetDataset
 
 __all__ = ["DEFAULT_GT_CACHE_MB", "GroundTruthCache", "SceneGroundTruth"]
@@ -52,6 +53,9 @@ class SceneGroundTruth:
         Per view, table → camera: ``np.linalg.inv(cam0_wrt_table @ camera_poses[view])``.
     table_points : (t, 3) float64
         The table slab in the table frame (``table_size``, ``table_grid``).
+    contact_search : StackedSdfContactFinder
+        The same SDFs side by side: one contact search per view (built by :meth:`load`, else on
+        first use).
     """
 
     scene: int
@@ -124,7 +128,7 @@ class SceneGroundTruth:
                 )
             object_poses[view] = readonly(np.asarray(ann.poses[: len(object_ids)], dtype=np.float32))
             table_poses[view] = readonly(np.linalg.inv(np.matmul(align, camera_poses[view])))
-        return cls(
+        gt = cls(
             scene=int(scene),
             camera=str(camera),
             protocol_name=protocol.name,
@@ -135,6 +139,12 @@ class SceneGroundTruth:
             table_poses=table_poses,
             table_points=evaluator.table_points,
         )
+        gt.contact_search.warm()  # the side-by-side SDF tables: set-up, not the first view
+        return gt
+
+    @cached_property
+    def contact_search(self) -> StackedSdfContactFinder:
+        return stacked_contact_finder(self.contact_finders)
 
     @property
     def nbytes(self) -> int:

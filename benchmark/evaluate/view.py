@@ -13,7 +13,7 @@ from benchmark.evaluate.nms import grasp_nms
 from benchmark.protocol import Protocol
 from graspnet_planar.errors import ConfigError
 from graspnet_planar.grasps import Grasps6D
-from graspnet_planar.scoring.evaluator import in_open_box, judge_object, nearest_object, transform_points
+from graspnet_planar.scoring.evaluator import in_open_box, judge_objects, nearest_object, transform_points
 
 __all__ = ["ViewEvaluation", "evaluate_scene", "evaluate_view"]
 
@@ -191,8 +191,9 @@ def evaluate_view(
     min_score = pooled_scores[cut_rank[min(protocol.top_k - 1, len(cut_rank) - 1)]]
     selected = [members[score[members] >= min_score] for members in per_object]
 
-    # 6. collision per object on the cropped scene points; 7. force closure (the evaluator's
-    # judgement, graspnet_planar.scoring.evaluator: the one copy the label pipeline also calls)
+    # 6. collision per object on the cropped scene points; 7. force closure, one SDF contact search
+    # for all objects (the evaluator's judgement, graspnet_planar.scoring.evaluator: the one copy
+    # the label pipeline also calls)
     # the table is moved whole (BLAS rounds a column differently with another matrix width),
     # then thinned to the union of the crop boxes before the per-object crops
     table = transform_points(gt.table_points, gt.table_poses[view])
@@ -205,26 +206,14 @@ def evaluate_view(
     union_high = np.max([b[1] for b in boxes.values()], axis=0)
     table = table[in_open_box(table, union_low, union_high)]
     poses = gt.object_poses[view]
-    evaluated = grasps[np.concatenate(selected)].replace(width=width[np.concatenate(selected)])
-    parts = []
-    offset = 0
-    for i, members in enumerate(selected):
-        if members.size == 0:
-            continue
-        subset = evaluated[offset : offset + members.size]
-        offset += members.size
-        collision, empty, friction, reachable = judge_object(
-            subset, boxes[i], scene_points, table, poses[i], gt.contact_finders[i], protocol
-        )
-        parts.append((members, np.full(members.size, i, dtype=np.int64), collision, empty, friction, reachable))
+    grasp_index = np.concatenate(selected)
+    object_index = np.concatenate([np.full(m.size, i, dtype=np.int64) for i, m in enumerate(selected)])
+    evaluated = grasps[grasp_index].replace(width=width[grasp_index])
+    collision, empty, friction, reachable_all = judge_objects(
+        evaluated, object_index, boxes, scene_points, table, poses, gt.contact_search, protocol
+    )
 
     # 8. scene-level ranking and precision
-    grasp_index = np.concatenate([p[0] for p in parts])
-    object_index = np.concatenate([p[1] for p in parts])
-    collision = np.concatenate([p[2] for p in parts])
-    empty = np.concatenate([p[3] for p in parts])
-    friction = np.concatenate([p[4] for p in parts])
-    reachable_all = np.concatenate([p[5] for p in parts])
     ranked_score = score[grasp_index]
     rank = np.argsort(-ranked_score)  # eval_scene: np.argsort(-grasp_confidence)
     friction = friction[rank]

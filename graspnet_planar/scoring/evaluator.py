@@ -4,7 +4,9 @@ One home for the steps of graspnetAPI 1.2.11's ``eval_grasp`` that decide a gras
 has been selected: assignment to the nearest posed model point (``compute_closest_points``), the
 crop to the assigned object's box ± ``crop_margin`` and the point-model collision / empty test
 (``collision_detection``), and dex-net's force closure on the object's SDF (``get_grasp_score``).
-:func:`benchmark.evaluate.evaluate_view` calls these functions between its NMS / top-k steps and
+:func:`judge_objects` runs the collision test object by object and then one SDF contact search for
+all objects' collision-free grasps of a view (the same bits as one search per object, fewer numpy
+calls). :func:`benchmark.evaluate.evaluate_view` calls these functions between its NMS / top-k steps and
 its precision; the label pipeline (``rescore.model = "benchmark"``) and ``graspnet-planar audit``
 call :meth:`EvaluatorScene.judge` on every label, with no NMS and no top-k. Every parameter comes
 from a :class:`~graspnet_planar.protocol.Protocol`; nothing here holds a number of its own.
@@ -15,8 +17,9 @@ The module docstring of :mod:`benchmark.evaluate` says, step by step, why each o
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -29,7 +32,7 @@ from graspnet_planar.grasps import Grasps6D
 from graspnet_planar.gripper import GripperSpec
 from graspnet_planar.scoring.collision import PointCollisionChecker
 from graspnet_planar.scoring.contacts import friction_grid_score
-from graspnet_planar.scoring.sdf import SdfContactFinder
+from graspnet_planar.scoring.sdf import SdfContactFinder, StackedSdfContactFinder
 
 if TYPE_CHECKING:
     from graspnet_planar.protocol import Protocol
@@ -38,8 +41,10 @@ if TYPE_CHECKING:
 __all__ = [
     "EvaluatorScene",
     "Judgement",
-    "judge_object",
+    "collide_object",
+    "judge_objects",
     "nearest_object",
+    "stacked_contact_finder",
     "transform_points",
 ]
 
@@ -191,16 +196,19 @@ def _near_union_box(points: _FloatArray, grasps: Grasps6D, gripper: GripperSpec)
     return np.all((points >= low) & (points <= high), axis=1)
 
 
-def judge_object(
+def stacked_contact_finder(finders: Sequence[SdfContactFinder]) -> StackedSdfContactFinder:
+    """The objects' SDFs side by side, for :func:`judge_objects` (by position in ``finders``)."""
+    return StackedSdfContactFinder([f.sdf for f in finders], block_samples=SDF_BLOCK)
+
+
+def collide_object(
     grasps: Grasps6D,
     box: tuple[_FloatArray, _FloatArray],
     scene_points: _FloatArray,
     table_points: _FloatArray,
-    pose: npt.NDArray[np.float32],
-    finder: SdfContactFinder,
     protocol: Protocol,
-) -> tuple[_BoolArray, _BoolArray, _FloatArray, _BoolArray]:
-    """``collision_detection`` and ``get_grasp_score`` for the grasps assigned to one object.
+) -> tuple[_BoolArray, _BoolArray, _BoolArray]:
+    """``collision_detection`` for the grasps assigned to one object: the crop and the point test.
 
     Parameters
     ----------
@@ -212,18 +220,12 @@ def judge_object(
         Every posed, voxelised model point of the view (camera frame).
     table_points : (t, 3) float
         The posed table slab (camera frame); only the points inside ``box`` are read.
-    pose : (4, 4) float32
-        Object → camera, as graspnetAPI stores it.
-    finder : SdfContactFinder
-        The object's ``textured.sdf`` contact finder.
     protocol : Protocol
-        ``gripper``, ``empty_threshold`` and ``friction_coefficients`` are read.
+        ``gripper`` and ``empty_threshold`` are read.
 
     Returns
     -------
     collision, empty : (n,) bool
-    friction_coefficient : (n,) float64
-        Smallest passing μ of the protocol's list, −1 for a failure.
     reachable : (n,) bool
         The gripper may touch the crop box (False: nothing between the fingers, no collision).
     """
@@ -232,10 +234,9 @@ def judge_object(
     reachable = _can_reach(grasps, gripper_reach(grasps, protocol.gripper), low, high)
     collision = np.zeros(n, dtype=bool)
     empty = np.full(n, protocol.empty_threshold > 0)
-    friction = np.full(n, -1.0)
     check = np.flatnonzero(reachable)
     if check.size == 0:
-        return collision, empty, friction, reachable
+        return collision, empty, reachable
     # the crop (strict, graspnetAPI's); for a few grasps, thinned to the points near some gripper
     # (points outside every gripper's bounding box lie in no region, so no count changes)
     workspace = np.concatenate([scene_points[in_open_box(scene_points, low, high)],
@@ -252,11 +253,77 @@ def judge_object(
     )
     result = checker.check(grasps[check])
     collision[check], empty[check] = result.collision, result.empty
-    ok = check[result.ok]
-    if ok.size:
-        centers, axes = dexnet_frame(grasps.rotation[ok], grasps.translation[ok], grasps.depth[ok], pose)
-        contacts = finder.find_contacts(centers, axes, grasps.width[ok])
-        friction[ok] = friction_grid_score(contacts, protocol.friction_coefficients)
+    return collision, empty, reachable
+
+
+def judge_objects(
+    grasps: Grasps6D,
+    object_index: _IntArray,
+    boxes: Mapping[int, tuple[_FloatArray, _FloatArray]],
+    scene_points: _FloatArray,
+    table_points: _FloatArray,
+    poses: npt.NDArray[np.float32],
+    contact_search: StackedSdfContactFinder,
+    protocol: Protocol,
+) -> tuple[_BoolArray, _BoolArray, _FloatArray, _BoolArray]:
+    """``collision_detection`` and ``get_grasp_score`` for a view's grasps, each on its assigned object.
+
+    Collision runs object by object (:func:`collide_object`, each on its own crop); then the
+    grasps that are neither colliding nor empty go, all objects together, through one SDF contact
+    search (:class:`~graspnet_planar.scoring.sdf.StackedSdfContactFinder`, the same bits as one
+    search per object) and the friction grid.
+
+    Parameters
+    ----------
+    grasps : Grasps6D
+        n grasps in the camera frame (widths already clipped).
+    object_index : (n,) int
+        Each grasp's object: a position in ``poses`` and ``contact_search.sdfs``.
+    boxes : mapping int → ((3,), (3,)) float
+        The crop box of every object in ``object_index`` (posed model points' bounds ± margin).
+    scene_points : (m, 3) float
+        Every posed, voxelised model point of the view (camera frame).
+    table_points : (t, 3) float
+        The posed table slab (camera frame).
+    poses : (k, 4, 4) float32
+        Object → camera, as graspnetAPI stores them.
+    contact_search : StackedSdfContactFinder
+        The objects' ``textured.sdf`` grids, by position.
+    protocol : Protocol
+        ``gripper``, ``empty_threshold`` and ``friction_coefficients`` are read.
+
+    Returns
+    -------
+    collision, empty : (n,) bool
+    friction_coefficient : (n,) float64
+        Smallest passing μ of the protocol's list, −1 for a failure.
+    reachable : (n,) bool
+        The gripper may touch its object's crop box (False: nothing between the fingers).
+    """
+    n = len(grasps)
+    collision = np.zeros(n, dtype=bool)
+    empty = np.full(n, protocol.empty_threshold > 0)
+    friction = np.full(n, -1.0)
+    reachable = np.zeros(n, dtype=bool)
+    rows, slots, centers, axes = [], [], [], []
+    for i in np.unique(object_index).tolist():
+        members = np.flatnonzero(object_index == i)
+        part = grasps[members]
+        c, e, r = collide_object(part, boxes[i], scene_points, table_points, protocol)
+        collision[members], empty[members], reachable[members] = c, e, r
+        ok = np.flatnonzero(r & ~c & ~e)
+        if ok.size:
+            center, axis = dexnet_frame(part.rotation[ok], part.translation[ok], part.depth[ok], poses[i])
+            rows.append(members[ok])
+            slots.append(np.full(ok.size, i, dtype=np.intp))
+            centers.append(center)
+            axes.append(axis)
+    if rows:
+        tested = np.concatenate(rows)
+        contacts = contact_search.find_contacts(
+            np.concatenate(slots), np.concatenate(centers), np.concatenate(axes), grasps.width[tested]
+        )
+        friction[tested] = friction_grid_score(contacts, protocol.friction_coefficients)
     return collision, empty, friction, reachable
 
 
@@ -306,6 +373,8 @@ class EvaluatorScene:
     table_points : (t, 3) float64
         The table slab in the table frame (``protocol.table_size``, ``protocol.table_grid``).
     protocol : Protocol
+    contact_search : StackedSdfContactFinder
+        The same SDFs side by side, for one contact search per view (built on first use).
     """
 
     object_ids: _IntArray
@@ -351,6 +420,10 @@ class EvaluatorScene:
             protocol=protocol,
         )
 
+    @cached_property
+    def contact_search(self) -> StackedSdfContactFinder:
+        return stacked_contact_finder(self.contact_finders)
+
     def posed(self, object_poses: npt.ArrayLike) -> tuple[list[_FloatArray], _FloatArray, _IntArray]:
         """Posed model points (graspnetAPI's transform of the float32 poses), their concatenation and
         the owner (position in ``object_ids``) of each point."""
@@ -371,7 +444,8 @@ class EvaluatorScene:
         """Judge each grasp as the evaluator judges a selected grasp (no NMS, no top-k cut).
 
         Width clip to ``[0, protocol.max_width]`` in ``stored_dtype``, assignment to the nearest
-        posed model point, then :func:`judge_object` per assigned object.
+        posed model point, then :func:`judge_objects` (collision per assigned object, one contact
+        search for all).
 
         Parameters
         ----------
@@ -407,9 +481,9 @@ class EvaluatorScene:
         object_index = nearest_object(grasps.translation, scene, owner, cKDTree(scene))
         table = transform_points(self.table_points, np.asarray(table_pose, dtype=np.float64))
         margin = protocol.crop_margin
-        for i in np.unique(object_index).tolist():
-            members = np.flatnonzero(object_index == i)
-            box = (posed[i].min(axis=0) - margin, posed[i].max(axis=0) + margin)
-            c, e, f, _ = judge_object(grasps[members], box, scene, table, poses[i], self.contact_finders[i], protocol)
-            collision[members], empty[members], friction[members] = c, e, f
+        boxes = {i: (posed[i].min(axis=0) - margin, posed[i].max(axis=0) + margin)
+                 for i in np.unique(object_index).tolist()}  # fmt: skip
+        collision, empty, friction, _ = judge_objects(
+            grasps, object_index, boxes, scene, table, poses, self.contact_search, protocol
+        )
         return Judgement(object_index, self.object_ids[object_index], collision, empty, friction)

@@ -83,6 +83,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -100,6 +101,7 @@ __all__ = [
     "DEFAULT_SDF_PADDING",
     "SdfContactFinder",
     "SignedDistanceField",
+    "StackedSdfContactFinder",
 ]
 
 #: Cells along the longest side of a mesh's bounding box in :meth:`SignedDistanceField.from_mesh`
@@ -142,17 +144,20 @@ _CORNERS = ((0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1), (1, 1, 0), (0, 1, 1), (1
 
 
 def _in_box(g: npt.NDArray[np.float64], lo: Any, hi: Any, *, closed_low: bool) -> npt.NDArray[np.bool_]:
-    """Rows of (n, 3) ``g`` with ``lo <= g < hi`` (``lo < g`` if not ``closed_low``), per coordinate."""
-    lo = np.broadcast_to(np.asarray(lo, dtype=np.float64), (3,))
-    hi = np.broadcast_to(np.asarray(hi, dtype=np.float64), (3,))
+    """Rows of (n, 3) ``g`` with ``lo <= g < hi`` (``lo < g`` if not ``closed_low``), per coordinate.
+
+    ``lo`` and ``hi`` are (3,) or hold one row per point, (n, 3) (or one row that broadcasts, (1, 3)).
+    """
     x, y, z = g[:, 0], g[:, 1], g[:, 2]
     if closed_low:
-        inside = (x >= lo[0]) & (y >= lo[1]) & (z >= lo[2])
+        inside = (x >= lo[..., 0]) & (y >= lo[..., 1]) & (z >= lo[..., 2])
     else:
-        inside = (x > lo[0]) & (y > lo[1]) & (z > lo[2])
-    inside &= (x < hi[0]) & (y < hi[1]) & (z < hi[2])
+        inside = (x > lo[..., 0]) & (y > lo[..., 1]) & (z > lo[..., 2])
+    inside &= (x < hi[..., 0]) & (y < hi[..., 1]) & (z < hi[..., 2])
     return inside
 
+
+_ZERO3 = np.zeros(3)
 
 
 def _f32(a: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
@@ -398,10 +403,18 @@ class SignedDistanceField:
         return self._to_object(g)
 
     def _to_grid(self, p: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        return self._get("inv_res") * _f32(p) + self._get("grid_shift")
+        return _object_to_grid(self._solo(), p, None)
 
     def _to_object(self, g: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        return self.resolution * _f32(g) + self.origin
+        return _grid_to_object(self._solo(), g, None)
+
+    def _solo(self) -> _Grids:
+        """This SDF's lookup tables as a one-SDF :class:`_Grids` (the one-object case of every step)."""
+        grids = self._cache.get("grids")
+        if grids is None:
+            grids = _Grids.of((self,))
+            self._cache["grids"] = grids
+        return grids
 
     # ------------------------------------------------------------------ values
     def signed_distance(self, points: npt.ArrayLike) -> npt.NDArray[np.float64]:
@@ -421,69 +434,9 @@ class SignedDistanceField:
         p = _as_points(points, "points")
         return self._values_at_grid(self._to_grid(p), exact_outside=True)
 
-    def _inside(self, g: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
-        return _in_box(g, 0.0, self._get("dims_f"), closed_low=True)
-
     def _values_at_grid(self, g: npt.NDArray[np.float64], *, exact_outside: bool) -> npt.NDArray[np.float64]:
-        """SDF at grid points (n, 3) → (n,). With ``exact_outside=False``, outside points that
-        provably lie off the surface band get ``+inf`` instead of their (costly) exact value."""
-        n = g.shape[0]
-        inside = self._inside(g)
-        if inside.all():
-            return self._trilinear(g)
-        out = np.empty(n)
-        idx_in = np.flatnonzero(inside)
-        if idx_in.size:
-            out[idx_in] = self._trilinear(g[idx_in])
-        idx_out = np.flatnonzero(~inside)
-        if not exact_outside:
-            near = _in_box(g[idx_out], self._get("surface_lo"), self._get("surface_hi"), closed_low=False)
-            out[idx_out[~near]] = np.inf
-            idx_out = idx_out[near]
-        if idx_out.size:
-            out[idx_out] = self._outside_values(g[idx_out])
-        return out
-
-    def _trilinear(self, g: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        """dex-net's interpolation at grid points known to be inside the grid; (n, 3) → (n,)."""
-        n = g.shape[0]
-        if n <= _BATCH:
-            return self._trilinear_batch(g)
-        out = np.empty(n)
-        for lo in range(0, n, _BATCH):
-            out[lo : lo + _BATCH] = self._trilinear_batch(g[lo : lo + _BATCH])
-        return out
-
-    def _trilinear_batch(self, g: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        # inside the grid g >= 0 already; only the upper clamp of Sdf3D._signed_distance acts
-        c = np.minimum(g, self._get("last_f"))
-        base_f = np.floor(c)
-        w_lo = 1.0 - (c - base_f)  # 1 − |node − g| for the lower node, as dex-net forms it
-        w_hi = 1.0 - ((base_f + 1.0) - c)  # ... and for the upper node
-        base = base_f.astype(np.intp)
-        sx, sy = self._get("strides")
-        pairs = self._get("pairs")
-        index = base[:, 0] * sx + base[:, 1] * sy + base[:, 2]
-        q00 = pairs.take(index)
-        q10 = pairs.take(index + sx)
-        q01 = pairs.take(index + sy)
-        q11 = pairs.take(index + (sx + sy))
-        wx0, wy0, wz0 = w_lo[:, 0], w_lo[:, 1], w_lo[:, 2]
-        wx1, wy1, wz1 = w_hi[:, 0], w_hi[:, 1], w_hi[:, 2]
-        w00 = wx0 * wy0
-        w10 = wx1 * wy0
-        w01 = wx0 * wy1
-        w11 = wx1 * wy1
-        # the 8 terms summed in dex-net's corner order (see _CORNERS)
-        total = (w00 * wz0) * q00.real
-        total += (w10 * wz0) * q10.real
-        total += (w01 * wz0) * q01.real
-        total += (w00 * wz1) * q00.imag
-        total += (w11 * wz0) * q11.real
-        total += (w01 * wz1) * q01.imag
-        total += (w10 * wz1) * q10.imag
-        total += (w11 * wz1) * q11.imag
-        return total
+        """SDF at grid points (n, 3) → (n,); see :func:`_grid_values`."""
+        return _grid_values(self._solo(), g, None, exact_outside=exact_outside)
 
     def _outside_values(self, g: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """dex-net's outside-the-grid value with all surface nodes; (n, 3) → (n,)."""
@@ -519,35 +472,221 @@ class SignedDistanceField:
         normals = np.full((p.shape[0], 3), np.nan)
         on = np.abs(center) < self.surface_threshold
         if on.any():
-            normals[on] = _f32(self._grid_normals(g[on], center[on]))
+            normals[on] = _f32(_grid_normals(self._solo(), g[on], center[on], None))
         return normals
 
-    def _grid_normals(self, g: npt.NDArray[np.float64], center: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        """Plane-fit normals at grid points in the band, made outward; (n, 3) → (n, 3) grid frame."""
-        n = g.shape[0]
-        if n == 0:
-            return np.zeros((0, 3))
-        pts = g[:, None, :] + _STENCIL[None, :, :]  # (n, 27, 3)
-        vals = self._values_at_grid(pts.reshape(-1, 3), exact_outside=True).reshape(n, 27)
-        keep = np.abs(vals) < self.surface_threshold
-        count = keep.sum(axis=1)
-        # scatter of the kept points about their mean, from the stencil offsets (translation-free)
-        weight = keep.astype(np.float64)
-        # (einsum's own loops, not BLAS: results do not depend on how many points come together)
-        first = np.einsum("nk,kd->nd", weight, _STENCIL)
-        second = np.einsum("nk,kd->nd", weight, _STENCIL_OUTER).reshape(n, 3, 3)
-        scatter = second - first[:, :, None] * first[:, None, :] / count[:, None, None]
-        eigval, eigvec = np.linalg.eigh(scatter)
-        normal = eigvec[:, :, 0].copy()
-        # dex-net's exact SVD where the plane is not well defined
-        top = np.maximum(eigval[:, 2], 1e-300)
-        exact = (count < 3) | ((eigval[:, 1] - eigval[:, 0]) <= 1e-6 * top)
-        for i in np.flatnonzero(exact):
-            normal[i] = _exact_plane_normal(pts[i][keep[i]], vals[i][keep[i]])
-        probe = self._values_at_grid(g + normal * _OUTWARD_PROBE, exact_outside=True)
-        flip = probe < center
-        normal[flip] = -normal[flip]
-        return normal
+
+# ---------------------------------------------------------------------- several SDFs side by side
+@dataclass(frozen=True, eq=False)
+class _Grids:
+    """The lookup tables of k SDFs side by side: row s of each field belongs to ``sdfs[s]``.
+
+    Every step below (frames, interpolation, outside values, normals) reads its parameters per point
+    from these rows, so points of several objects go through one set of numpy calls. The operations
+    are elementwise, and an elementwise operation gives the same bits whether a parameter is a
+    scalar or a per-row array holding that scalar: a point gets the same numbers as on its own SDF.
+    The node pairs of all SDFs are one flat table (SDF s from ``offset[s]``).
+    """
+
+    sdfs: tuple[SignedDistanceField, ...]
+    inv_res: npt.NDArray[np.float64]  # (k,)
+    grid_shift: npt.NDArray[np.float64]  # (k, 3)
+    resolution: npt.NDArray[np.float64]  # (k,)
+    origin: npt.NDArray[np.float64]  # (k, 3)
+    dims_f: npt.NDArray[np.float64]  # (k, 3)
+    last_f: npt.NDArray[np.float64]  # (k, 3)
+    stride_x: npt.NDArray[np.intp]  # (k,)
+    stride_y: npt.NDArray[np.intp]  # (k,)
+    offset: npt.NDArray[np.intp]  # (k,)
+    pairs: npt.NDArray[np.complex128]  # (sum of the SDFs' pair counts,)
+    band_lo: npt.NDArray[np.float64]  # (k, 3)
+    band_hi: npt.NDArray[np.float64]  # (k, 3)
+    surface_lo: npt.NDArray[np.float64]  # (k, 3)
+    surface_hi: npt.NDArray[np.float64]  # (k, 3)
+    threshold: npt.NDArray[np.float64]  # (k,)
+
+    @classmethod
+    def of(cls, sdfs: tuple[SignedDistanceField, ...]) -> _Grids:
+        """The table of distinct SDFs. With several, their node pairs are copied into one table and
+        each SDF's own pairs become a view of its part (one copy in memory, not two)."""
+        tables = [sdf._get("pairs") for sdf in sdfs]
+        sizes = [t.size for t in tables]
+        offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
+        if len(sdfs) == 1:
+            pairs = tables[0]
+        else:
+            pairs = np.concatenate(tables)
+            for sdf, start, size in zip(sdfs, offsets.tolist(), sizes, strict=True):
+                sdf._cache["pairs"] = pairs[start : start + size]
+                sdf._cache.pop("grids", None)  # its one-SDF table held the old pairs
+
+        def rows(key: str) -> npt.NDArray[Any]:
+            return np.array([sdf._get(key) for sdf in sdfs], dtype=np.float64)
+
+        strides = np.array([sdf._get("strides") for sdf in sdfs], dtype=np.intp).reshape(len(sdfs), 2)
+        return cls(
+            sdfs=sdfs,
+            inv_res=rows("inv_res"),
+            grid_shift=rows("grid_shift"),
+            resolution=np.array([sdf.resolution for sdf in sdfs], dtype=np.float64),
+            origin=np.array([sdf.origin for sdf in sdfs], dtype=np.float64),
+            dims_f=rows("dims_f"),
+            last_f=rows("last_f"),
+            stride_x=np.ascontiguousarray(strides[:, 0]),
+            stride_y=np.ascontiguousarray(strides[:, 1]),
+            offset=offsets,
+            pairs=pairs,
+            band_lo=rows("band_lo"),
+            band_hi=rows("band_hi"),
+            surface_lo=rows("surface_lo"),
+            surface_hi=rows("surface_hi"),
+            threshold=np.array([sdf.surface_threshold for sdf in sdfs], dtype=np.float64),
+        )
+
+
+def _per(table: npt.NDArray[Any], slot: npt.NDArray[np.intp] | None) -> npt.NDArray[Any]:
+    """Each point's row of a per-SDF table (``table[slot]``); the one row itself for one SDF."""
+    return table if slot is None else table[slot]
+
+
+def _sub(slot: npt.NDArray[np.intp] | None, index: Any) -> npt.NDArray[np.intp] | None:
+    """The slots of a subset of the points."""
+    return None if slot is None else slot[index]
+
+
+def _repeat(slot: npt.NDArray[np.intp] | None, times: int) -> npt.NDArray[np.intp] | None:
+    """The slots of ``times`` consecutive points made from each point."""
+    return None if slot is None else np.repeat(slot, times)
+
+
+def _object_to_grid(
+    grids: _Grids, p: npt.NDArray[np.float64], slot: npt.NDArray[np.intp] | None
+) -> npt.NDArray[np.float64]:
+    """dex-net's ``transform_pt_obj_to_grid``: ``(1/res)·f32(p) − (1/res)·origin``; (n, 3) → (n, 3)."""
+    return _per(grids.inv_res, slot)[:, None] * _f32(p) + _per(grids.grid_shift, slot)
+
+
+def _grid_to_object(
+    grids: _Grids, g: npt.NDArray[np.float64], slot: npt.NDArray[np.intp] | None
+) -> npt.NDArray[np.float64]:
+    """dex-net's ``transform_pt_grid_to_obj``: ``res·f32(g) + origin``; (n, 3) → (n, 3)."""
+    return _per(grids.resolution, slot)[:, None] * _f32(g) + _per(grids.origin, slot)
+
+
+def _grid_values(
+    grids: _Grids, g: npt.NDArray[np.float64], slot: npt.NDArray[np.intp] | None, *, exact_outside: bool
+) -> npt.NDArray[np.float64]:
+    """SDF at grid points (n, 3) → (n,). With ``exact_outside=False``, outside points that
+    provably lie off the surface band get ``+inf`` instead of their (costly) exact value."""
+    n = g.shape[0]
+    inside = _in_box(g, _ZERO3, _per(grids.dims_f, slot), closed_low=True)
+    if inside.all():
+        return _trilinear(grids, g, slot)
+    out = np.empty(n)
+    idx_in = np.flatnonzero(inside)
+    if idx_in.size:
+        out[idx_in] = _trilinear(grids, g[idx_in], _sub(slot, idx_in))
+    idx_out = np.flatnonzero(~inside)
+    if not exact_outside:
+        slot_out = _sub(slot, idx_out)
+        near = _in_box(g[idx_out], _per(grids.surface_lo, slot_out), _per(grids.surface_hi, slot_out),
+                       closed_low=False)  # fmt: skip
+        out[idx_out[~near]] = np.inf
+        idx_out = idx_out[near]
+    if idx_out.size:
+        out[idx_out] = _outside_values(grids, g[idx_out], _sub(slot, idx_out))
+    return out
+
+
+def _trilinear(
+    grids: _Grids, g: npt.NDArray[np.float64], slot: npt.NDArray[np.intp] | None
+) -> npt.NDArray[np.float64]:
+    """dex-net's interpolation at grid points known to be inside their grid; (n, 3) → (n,)."""
+    n = g.shape[0]
+    if n <= _BATCH:
+        return _trilinear_batch(grids, g, slot)
+    out = np.empty(n)
+    for lo in range(0, n, _BATCH):
+        out[lo : lo + _BATCH] = _trilinear_batch(grids, g[lo : lo + _BATCH], _sub(slot, slice(lo, lo + _BATCH)))
+    return out
+
+
+def _trilinear_batch(
+    grids: _Grids, g: npt.NDArray[np.float64], slot: npt.NDArray[np.intp] | None
+) -> npt.NDArray[np.float64]:
+    # inside the grid g >= 0 already; only the upper clamp of Sdf3D._signed_distance acts
+    c = np.minimum(g, _per(grids.last_f, slot))
+    base_f = np.floor(c)
+    w_lo = 1.0 - (c - base_f)  # 1 − |node − g| for the lower node, as dex-net forms it
+    w_hi = 1.0 - ((base_f + 1.0) - c)  # ... and for the upper node
+    base = base_f.astype(np.intp)
+    sx, sy = _per(grids.stride_x, slot), _per(grids.stride_y, slot)
+    pairs = grids.pairs
+    index = base[:, 0] * sx + base[:, 1] * sy + base[:, 2] + _per(grids.offset, slot)
+    q00 = pairs.take(index)
+    q10 = pairs.take(index + sx)
+    q01 = pairs.take(index + sy)
+    q11 = pairs.take(index + (sx + sy))
+    wx0, wy0, wz0 = w_lo[:, 0], w_lo[:, 1], w_lo[:, 2]
+    wx1, wy1, wz1 = w_hi[:, 0], w_hi[:, 1], w_hi[:, 2]
+    w00 = wx0 * wy0
+    w10 = wx1 * wy0
+    w01 = wx0 * wy1
+    w11 = wx1 * wy1
+    # the 8 terms summed in dex-net's corner order (see _CORNERS)
+    total = (w00 * wz0) * q00.real
+    total += (w10 * wz0) * q10.real
+    total += (w01 * wz0) * q01.real
+    total += (w00 * wz1) * q00.imag
+    total += (w11 * wz0) * q11.real
+    total += (w01 * wz1) * q01.imag
+    total += (w10 * wz1) * q10.imag
+    total += (w11 * wz1) * q11.imag
+    return total
+
+
+def _outside_values(
+    grids: _Grids, g: npt.NDArray[np.float64], slot: npt.NDArray[np.intp] | None
+) -> npt.NDArray[np.float64]:
+    """Outside-the-grid values (rare), each SDF's points through that SDF's own KD-tree."""
+    if slot is None:
+        return grids.sdfs[0]._outside_values(g)
+    out = np.empty(g.shape[0])
+    for s in np.unique(slot).tolist():
+        rows = np.flatnonzero(slot == s)
+        out[rows] = grids.sdfs[s]._outside_values(g[rows])
+    return out
+
+
+def _grid_normals(
+    grids: _Grids, g: npt.NDArray[np.float64], center: npt.NDArray[np.float64], slot: npt.NDArray[np.intp] | None
+) -> npt.NDArray[np.float64]:
+    """Plane-fit normals at grid points in the band, made outward; (n, 3) → (n, 3) grid frame."""
+    n = g.shape[0]
+    if n == 0:
+        return np.zeros((0, 3))
+    pts = g[:, None, :] + _STENCIL[None, :, :]  # (n, 27, 3)
+    vals = _grid_values(grids, pts.reshape(-1, 3), _repeat(slot, 27), exact_outside=True).reshape(n, 27)
+    keep = np.abs(vals) < _per(grids.threshold, slot)[:, None]
+    count = keep.sum(axis=1)
+    # scatter of the kept points about their mean, from the stencil offsets (translation-free)
+    weight = keep.astype(np.float64)
+    # (einsum's own loops, not BLAS: a row's result does not depend on how many rows come together,
+    # so points of several objects, or of several calls, get the same bits)
+    first = np.einsum("nk,kd->nd", weight, _STENCIL)
+    second = np.einsum("nk,kd->nd", weight, _STENCIL_OUTER).reshape(n, 3, 3)
+    scatter = second - first[:, :, None] * first[:, None, :] / count[:, None, None]
+    eigval, eigvec = np.linalg.eigh(scatter)
+    normal = eigvec[:, :, 0].copy()
+    # dex-net's exact SVD where the plane is not well defined
+    top = np.maximum(eigval[:, 2], 1e-300)
+    exact = (count < 3) | ((eigval[:, 1] - eigval[:, 0]) <= 1e-6 * top)
+    for i in np.flatnonzero(exact):
+        normal[i] = _exact_plane_normal(pts[i][keep[i]], vals[i][keep[i]])
+    probe = _grid_values(grids, g + normal * _OUTWARD_PROBE, slot, exact_outside=True)
+    flip = probe < center
+    normal[flip] = -normal[flip]
+    return normal
 
 
 def _exact_plane_normal(points: npt.NDArray[np.float64], values: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
@@ -835,6 +974,34 @@ def _sdf_from_mesh(
 
 
 # ---------------------------------------------------------------------- the contact finder
+def _check_grasps(
+    fingertip_center: npt.ArrayLike, closing_axis: npt.ArrayLike, width: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The grasp arrays of :meth:`SdfContactFinder.find_contacts` as float64, checked."""
+    center = np.asarray(fingertip_center, dtype=np.float64)
+    axis = np.asarray(closing_axis, dtype=np.float64)
+    widths = np.asarray(width, dtype=np.float64)
+    if center.ndim != 2 or center.shape[1] != 3:
+        raise GraspArrayError(f"fingertip_center must have shape (n, 3), got {center.shape}")
+    n = center.shape[0]
+    if axis.shape != (n, 3):
+        raise GraspArrayError(f"closing_axis must have shape ({n}, 3), got {axis.shape}")
+    if widths.shape != (n,):
+        raise GraspArrayError(f"width must have shape ({n},), got {widths.shape}")
+    for name, arr in (("fingertip_center", center), ("closing_axis", axis), ("width", widths)):
+        if not np.all(np.isfinite(arr)):
+            rows = np.flatnonzero(~np.isfinite(arr.reshape(n, -1)).all(axis=1))
+            raise NonFiniteError(f"{name} holds NaN or infinity (rows {rows[:10].tolist()})")
+    norms = _norm3(axis)
+    bad = np.flatnonzero(np.abs(norms - 1.0) > 1e-5)
+    if bad.size:
+        raise GraspArrayError(
+            f"closing_axis must be unit vectors (|norm − 1| <= 1e-5): {bad.size} rows are not "
+            f"(rows {bad[:10].tolist()}, norm of row {int(bad[0])} = {norms[bad[0]]:.9g})"
+        )
+    return center, axis, widths
+
+
 class SdfContactFinder:
     """Close parallel jaws on one object's SDF, as graspnetAPI's dex-net ``close_fingers`` does.
 
@@ -851,17 +1018,16 @@ class SdfContactFinder:
     -----
     Only samples inside the grid box that can reach the surface band are evaluated, block by
     block from the jaw endpoint, so the cost is set by the distance from the box to the first
-    contact, not by the grasp width.
+    contact, not by the grasp width. The one-object case of :class:`StackedSdfContactFinder`.
     """
 
     def __init__(self, sdf: SignedDistanceField, *, chunk_size: int = 4096, block_samples: int = 8) -> None:
         if not isinstance(sdf, SignedDistanceField):
             raise TypeError(f"sdf must be a SignedDistanceField, got {type(sdf).__name__}")
-        if chunk_size < 1 or block_samples < 1:
-            raise ValueError("chunk_size and block_samples must be >= 1")
         self.sdf = sdf
-        self.chunk_size = int(chunk_size)
-        self.block_samples = int(block_samples)
+        self._stack = StackedSdfContactFinder((sdf,), chunk_size=chunk_size, block_samples=block_samples)
+        self.chunk_size = self._stack.chunk_size
+        self.block_samples = self._stack.block_samples
 
     def find_contacts(
         self,
@@ -893,33 +1059,126 @@ class SdfContactFinder:
         NonFiniteError
             On NaN or infinite inputs.
         """
-        center = np.asarray(fingertip_center, dtype=np.float64)
-        axis = np.asarray(closing_axis, dtype=np.float64)
-        widths = np.asarray(width, dtype=np.float64)
-        if center.ndim != 2 or center.shape[1] != 3:
-            raise GraspArrayError(f"fingertip_center must have shape (n, 3), got {center.shape}")
+        rows = np.shape(fingertip_center)[:1]
+        return self._stack.find_contacts(np.zeros(rows, dtype=np.intp), fingertip_center, closing_axis, width)
+
+
+class StackedSdfContactFinder:
+    """Close parallel jaws on several objects' SDFs in one march: grasp i on ``sdfs[sdf_index[i]]``.
+
+    The results are bit for bit those of each SDF's own :class:`SdfContactFinder`: every step reads
+    its grid parameters per ray (cell size, origin, node table offset and strides, the grid and
+    band boxes, the surface threshold) instead of per SDF, and the operations are elementwise (see
+    :class:`_Grids`); the outside-the-grid values (rare) go through each SDF's own KD-tree. At the
+    evaluator's sizes (a few grasps per object, eight objects per view) it saves the per-object
+    numpy call overhead, which is most of the cost of a march.
+
+    Parameters
+    ----------
+    sdfs : sequence of SignedDistanceField
+        The objects' grids (the same grid may appear more than once; none is allowed, and then
+        only empty batches can be searched).
+    chunk_size : int
+        Grasps processed together (all objects counted); bounds the working memory.
+    block_samples : int
+        Samples per jaw examined per pass; a jaw stops at its first contact.
+
+    Notes
+    -----
+    The first call with several distinct grids copies their node tables into one table and makes
+    each SDF's own table a view of its part, so the stack adds no second copy.
+    """
+
+    def __init__(
+        self, sdfs: Sequence[SignedDistanceField], *, chunk_size: int = 4096, block_samples: int = 8
+    ) -> None:
+        sdfs = tuple(sdfs)
+        for i, sdf in enumerate(sdfs):
+            if not isinstance(sdf, SignedDistanceField):
+                raise TypeError(f"sdfs[{i}] must be a SignedDistanceField, got {type(sdf).__name__}")
+        if chunk_size < 1 or block_samples < 1:
+            raise ValueError("chunk_size and block_samples must be >= 1")
+        distinct: list[SignedDistanceField] = []
+        slot_of = []
+        for sdf in sdfs:
+            position = next((j for j, seen in enumerate(distinct) if seen is sdf), None)
+            if position is None:
+                position = len(distinct)
+                distinct.append(sdf)
+            slot_of.append(position)
+        self.sdfs = sdfs
+        self.chunk_size = int(chunk_size)
+        self.block_samples = int(block_samples)
+        self._distinct = tuple(distinct)
+        self._slot_of = np.asarray(slot_of, dtype=np.intp)
+        self._table: _Grids | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        # pickles carry the grids only; the side-by-side table is rebuilt on the first call
+        state = dict(self.__dict__)
+        state["_table"] = None
+        return state
+
+    def _grids(self) -> _Grids:
+        if len(self._distinct) == 1:
+            return self._distinct[0]._solo()
+        if self._table is None:
+            self._table = _Grids.of(self._distinct)
+        return self._table
+
+    def warm(self) -> None:
+        """Build the lookup tables now (set-up), not during the first call."""
+        if self._distinct:
+            self._grids()
+
+    def find_contacts(
+        self,
+        sdf_index: npt.ArrayLike,
+        fingertip_center: npt.ArrayLike,
+        closing_axis: npt.ArrayLike,
+        width: npt.ArrayLike,
+    ) -> JawContacts:
+        """Contacts of both jaws for n grasps, each on its own object's SDF.
+
+        Parameters
+        ----------
+        sdf_index : (n,) int
+            Position in ``sdfs`` of each grasp's object (any order, any mix).
+        fingertip_center, closing_axis, width
+            As :meth:`SdfContactFinder.find_contacts`, each grasp in its object's frame.
+
+        Returns
+        -------
+        JawContacts
+            Per grasp, in input order: what ``SdfContactFinder(sdfs[sdf_index[i]])`` finds for it.
+
+        Raises
+        ------
+        GraspArrayError
+            On wrong shapes, an axis that is not unit length or an index outside ``sdfs``.
+        NonFiniteError
+            On NaN or infinite inputs.
+        """
+        center, axis, widths = _check_grasps(fingertip_center, closing_axis, width)
         n = center.shape[0]
-        if axis.shape != (n, 3):
-            raise GraspArrayError(f"closing_axis must have shape ({n}, 3), got {axis.shape}")
-        if widths.shape != (n,):
-            raise GraspArrayError(f"width must have shape ({n},), got {widths.shape}")
-        for name, arr in (("fingertip_center", center), ("closing_axis", axis), ("width", widths)):
-            if not np.all(np.isfinite(arr)):
-                rows = np.flatnonzero(~np.isfinite(arr.reshape(n, -1)).all(axis=1))
-                raise NonFiniteError(f"{name} holds NaN or infinity (rows {rows[:10].tolist()})")
-        norms = _norm3(axis)
-        bad = np.flatnonzero(np.abs(norms - 1.0) > 1e-5)
-        if bad.size:
-            raise GraspArrayError(
-                f"closing_axis must be unit vectors (|norm − 1| <= 1e-5): {bad.size} rows are not "
-                f"(rows {bad[:10].tolist()}, norm of row {int(bad[0])} = {norms[bad[0]]:.9g})"
-            )
+        index = np.asarray(sdf_index)
+        if index.shape != (n,) or not (n == 0 or np.issubdtype(index.dtype, np.integer)):
+            raise GraspArrayError(f"sdf_index must be integers of shape ({n},), got {index.dtype} {index.shape}")
         if n == 0:
             return JawContacts.empty()
+        outside = np.flatnonzero((index < 0) | (index >= len(self.sdfs)))
+        if outside.size:
+            raise GraspArrayError(
+                f"sdf_index must lie in [0, {len(self.sdfs)}): {outside.size} rows do not "
+                f"(rows {outside[:10].tolist()}, row {int(outside[0])} = {int(index[outside[0]])})"
+            )
+        grids = self._grids()
+        slot = None if len(self._distinct) == 1 else self._slot_of[index]
         parts = []
         for start in range(0, n, self.chunk_size):
             stop = min(n, start + self.chunk_size)
-            parts.append(self._chunk(center[start:stop], axis[start:stop], widths[start:stop]))
+            rows = slice(start, stop)
+            parts.append(self._chunk(grids, _sub(slot, rows), center[rows], axis[rows], widths[rows]))
         return JawContacts(
             np.concatenate([p[0] for p in parts]),
             np.concatenate([p[1] for p in parts]),
@@ -928,9 +1187,13 @@ class SdfContactFinder:
 
     # ------------------------------------------------------------------ internals
     def _chunk(
-        self, center: npt.NDArray[np.float64], axis: npt.NDArray[np.float64], width: npt.NDArray[np.float64]
+        self,
+        grids: _Grids,
+        slot: npt.NDArray[np.intp] | None,
+        center: npt.NDArray[np.float64],
+        axis: npt.NDArray[np.float64],
+        width: npt.NDArray[np.float64],
     ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-        sdf = self.sdf
         n = center.shape[0]
         axis = axis / _norm3(axis)[:, None]
         half = width / 2.0
@@ -938,7 +1201,8 @@ class SdfContactFinder:
         start = np.stack([center - half[:, None] * axis, center + half[:, None] * axis], axis=1).reshape(-1, 3)
         direction = np.stack([axis, -axis], axis=1).reshape(-1, 3)
         ray_half = np.repeat(half, 2)
-        width_grid = sdf._get("inv_res") * np.repeat(width, 2)
+        ray_slot = _repeat(slot, 2)
+        width_grid = _per(grids.inv_res, ray_slot) * np.repeat(width, 2)
         with np.errstate(invalid="ignore", over="ignore"):
             count = np.floor(_SAMPLES_PER_CELL * width_grid / 2).astype(np.int64)
         count = np.maximum(count, _MIN_SAMPLES)
@@ -950,9 +1214,9 @@ class SdfContactFinder:
         normals = np.full((rays, 3), np.nan)
 
         # grid coordinates of the first and last sample: the jaw's in-direction and the ray-box test
-        first_grid = sdf._to_grid(start)
-        last_grid = sdf._to_grid(start + ray_half[:, None] * direction)
-        k_lo, k_hi = self._band_range(first_grid, last_grid, count)
+        first_grid = _object_to_grid(grids, start, ray_slot)
+        last_grid = _object_to_grid(grids, start + ray_half[:, None] * direction, ray_slot)
+        k_lo, k_hi = _band_range(grids, first_grid, last_grid, count, ray_slot)
         todo = np.flatnonzero(usable & (k_lo <= k_hi))
         crossing = np.full((rays, 3), np.nan)
         got = np.zeros(rays, dtype=bool)
@@ -960,9 +1224,10 @@ class SdfContactFinder:
         cursor = k_lo.copy()
         active = todo
         while active.size:
-            ok, pts = self._scan_block(
-                active, cursor[active], k_hi[active], start, direction, ray_half, step, count, block
-            )
+            ok, pts = _scan_block(
+                grids, active, cursor[active], k_hi[active], start, direction, ray_half, step, count, block,
+                _sub(ray_slot, active),
+            )  # fmt: skip
             crossing[active[ok]] = pts[ok]
             got[active[ok]] = True
             cursor[active] += block
@@ -971,12 +1236,13 @@ class SdfContactFinder:
         # contact points, back on the grid, normals
         hit = np.flatnonzero(got)
         if hit.size:
-            contact = sdf._to_object(crossing[hit])
-            regrid = sdf._to_grid(contact)
-            center_value = sdf._values_at_grid(regrid, exact_outside=True)
-            on = np.abs(center_value) < sdf.surface_threshold
+            hit_slot = _sub(ray_slot, hit)
+            contact = _grid_to_object(grids, crossing[hit], hit_slot)
+            regrid = _object_to_grid(grids, contact, hit_slot)
+            center_value = _grid_values(grids, regrid, hit_slot, exact_outside=True)
+            on = np.abs(center_value) < _per(grids.threshold, hit_slot)
             hit, contact, regrid, center_value = hit[on], contact[on], regrid[on], center_value[on]
-            normal = sdf._grid_normals(regrid, center_value)
+            normal = _grid_normals(grids, regrid, center_value, _sub(hit_slot, on))
             inward = last_grid[hit] - first_grid[hit]
             with np.errstate(invalid="ignore", divide="ignore"):
                 in_direction = _f32(inward / _norm3(inward)[:, None])
@@ -992,95 +1258,104 @@ class SdfContactFinder:
         found = np.asarray(jaw_found.reshape(n, 2).all(axis=1), dtype=bool)
         return found, points.reshape(n, 2, 3), normals.reshape(n, 2, 3)
 
-    def _band_range(
-        self, first_grid: npt.NDArray[np.float64], last_grid: npt.NDArray[np.float64], count: npt.NDArray[np.int64]
-    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-        """Sample index range of each ray that can lie in the surface band (slab test on the grid box)."""
-        lo = self.sdf._get("band_lo")
-        hi = self.sdf._get("band_hi")
-        span = last_grid - first_grid
-        with np.errstate(invalid="ignore", divide="ignore"):
-            inv = 1.0 / span
-            t_a = (lo - first_grid) * inv
-            t_b = (hi - first_grid) * inv
-            t_near = np.minimum(t_a, t_b)
-            t_far = np.maximum(t_a, t_b)
-        # a zero span component: inside the slab for every t, or never
-        flat = span == 0
-        inside_slab = (first_grid >= lo) & (first_grid <= hi)
-        t_near = np.where(flat, np.where(inside_slab, -np.inf, np.inf), t_near)
-        t_far = np.where(flat, np.where(inside_slab, np.inf, -np.inf), t_far)
-        t_in = np.maximum(t_near.max(axis=1), 0.0)
-        t_out = np.minimum(t_far.min(axis=1), 1.0)
-        last = (count - 1).astype(np.float64)
-        with np.errstate(invalid="ignore"):
-            k_lo = np.floor(t_in * last) - 1
-            k_hi = np.ceil(t_out * last) + 1
-        miss = ~(t_in <= t_out)
-        k_lo = np.clip(np.nan_to_num(k_lo, nan=0.0), 0, last).astype(np.int64)
-        k_hi = np.clip(np.nan_to_num(k_hi, nan=-1.0), -1, last).astype(np.int64)
-        k_hi[miss] = -1
-        return k_lo, k_hi
 
-    def _scan_block(
-        self,
-        rays: npt.NDArray[np.intp],
-        first: npt.NDArray[np.int64],
-        k_hi: npt.NDArray[np.int64],
-        start: npt.NDArray[np.float64],
-        direction: npt.NDArray[np.float64],
-        ray_half: npt.NDArray[np.float64],
-        step: npt.NDArray[np.float64],
-        count: npt.NDArray[np.int64],
-        block: int,
-    ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64]]:
-        """Try the candidate samples ``first .. first+block−1`` of each ray, in order.
+def _band_range(
+    grids: _Grids,
+    first_grid: npt.NDArray[np.float64],
+    last_grid: npt.NDArray[np.float64],
+    count: npt.NDArray[np.int64],
+    slot: npt.NDArray[np.intp] | None,
+) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Sample index range of each ray that can lie in the surface band (slab test on its grid's box)."""
+    lo = _per(grids.band_lo, slot)
+    hi = _per(grids.band_hi, slot)
+    span = last_grid - first_grid
+    with np.errstate(invalid="ignore", divide="ignore"):
+        inv = 1.0 / span
+        t_a = (lo - first_grid) * inv
+        t_b = (hi - first_grid) * inv
+        t_near = np.minimum(t_a, t_b)
+        t_far = np.maximum(t_a, t_b)
+    # a zero span component: inside the slab for every t, or never
+    flat = span == 0
+    inside_slab = (first_grid >= lo) & (first_grid <= hi)
+    t_near = np.where(flat, np.where(inside_slab, -np.inf, np.inf), t_near)
+    t_far = np.where(flat, np.where(inside_slab, np.inf, -np.inf), t_far)
+    t_in = np.maximum(t_near.max(axis=1), 0.0)
+    t_out = np.minimum(t_far.min(axis=1), 1.0)
+    last = (count - 1).astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        k_lo = np.floor(t_in * last) - 1
+        k_hi = np.ceil(t_out * last) + 1
+    miss = ~(t_in <= t_out)
+    k_lo = np.clip(np.nan_to_num(k_lo, nan=0.0), 0, last).astype(np.int64)
+    k_hi = np.clip(np.nan_to_num(k_hi, nan=-1.0), -1, last).astype(np.int64)
+    k_hi[miss] = -1
+    return k_lo, k_hi
 
-        Returns whether a contact was found and the zero crossing (grid coordinates)."""
-        sdf = self.sdf
-        a = rays.size
-        m = count[rays]
-        offsets = np.arange(-2, block + 2)
-        k = first[:, None] + offsets[None, :]  # (a, block+4)
-        exists = (k >= 0) & (k < m[:, None])
-        kc = np.clip(k, 0, (m - 1)[:, None])
-        t = kc * step[rays][:, None]
-        t = np.where(kc == (m - 1)[:, None], ray_half[rays][:, None], t)
-        pos = start[rays][:, None, :] + t[:, :, None] * direction[rays][:, None, :]
-        grid = sdf._to_grid(pos.reshape(-1, 3))
-        values = sdf._values_at_grid(grid, exact_outside=False).reshape(a, -1)
-        grid = grid.reshape(a, -1, 3)
-        absval = np.abs(values)
-        cand_cols = np.arange(2, block + 2)
-        kk = k[:, cand_cols]
-        on = absval[:, cand_cols] < sdf.surface_threshold
-        is_last = kk == (m - 1)[:, None]
-        nxt = np.where(exists[:, cand_cols + 1], absval[:, cand_cols + 1], np.inf)
-        rising = is_last | ~(nxt < absval[:, cand_cols])
-        cand = exists[:, cand_cols] & (kk <= k_hi[:, None]) & on & rising
-        found = np.zeros(a, dtype=bool)
-        crossing = np.full((a, 3), np.nan)
-        if not cand.any():
-            return found, crossing
-        r_idx, c_idx = np.nonzero(cand)  # row-major: candidates of a ray in sample order
-        col = cand_cols[c_idx]
-        kval = kk[r_idx, c_idx]
-        is_first = kval == 0
-        is_end = is_last[r_idx, c_idx]
-        mid = np.where(is_first, col + 1, np.where(is_end, col - 1, col))
-        c1, c2, c3 = mid - 1, mid, mid + 1
-        y1, y2, y3 = values[r_idx, c1], values[r_idx, c2], values[r_idx, c3]
-        x1, x2, x3 = grid[r_idx, c1], grid[r_idx, c2], grid[r_idx, c3]
-        # the quadratic needs true values: replace the "provably off the band" placeholders
-        for y, x in ((y1, x1), (y2, x2), (y3, x3)):
-            lazy = np.flatnonzero(np.isinf(y))
-            if lazy.size:
-                y[lazy] = sdf._values_at_grid(x[lazy], exact_outside=True)
-        ok, pts = _zero_crossings(x1, y1, x2, y2, x3, y3)
-        if ok.any():
-            good_r, good_i = r_idx[ok], np.flatnonzero(ok)
-            # first good candidate per ray (candidates are sorted by ray, then sample)
-            uniq, first_pos = np.unique(good_r, return_index=True)
-            found[uniq] = True
-            crossing[uniq] = pts[good_i[first_pos]]
+
+def _scan_block(
+    grids: _Grids,
+    rays: npt.NDArray[np.intp],
+    first: npt.NDArray[np.int64],
+    k_hi: npt.NDArray[np.int64],
+    start: npt.NDArray[np.float64],
+    direction: npt.NDArray[np.float64],
+    ray_half: npt.NDArray[np.float64],
+    step: npt.NDArray[np.float64],
+    count: npt.NDArray[np.int64],
+    block: int,
+    slot: npt.NDArray[np.intp] | None,
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64]]:
+    """Try the candidate samples ``first .. first+block−1`` of each ray, in order (``slot``: the
+    rays' SDFs).
+
+    Returns whether a contact was found and the zero crossing (grid coordinates)."""
+    a = rays.size
+    m = count[rays]
+    offsets = np.arange(-2, block + 2)
+    k = first[:, None] + offsets[None, :]  # (a, block+4)
+    exists = (k >= 0) & (k < m[:, None])
+    kc = np.clip(k, 0, (m - 1)[:, None])
+    t = kc * step[rays][:, None]
+    t = np.where(kc == (m - 1)[:, None], ray_half[rays][:, None], t)
+    pos = start[rays][:, None, :] + t[:, :, None] * direction[rays][:, None, :]
+    sample_slot = _repeat(slot, offsets.size)
+    grid = _object_to_grid(grids, pos.reshape(-1, 3), sample_slot)
+    values = _grid_values(grids, grid, sample_slot, exact_outside=False).reshape(a, -1)
+    grid = grid.reshape(a, -1, 3)
+    absval = np.abs(values)
+    cand_cols = np.arange(2, block + 2)
+    kk = k[:, cand_cols]
+    on = absval[:, cand_cols] < _per(grids.threshold, slot)[:, None]
+    is_last = kk == (m - 1)[:, None]
+    nxt = np.where(exists[:, cand_cols + 1], absval[:, cand_cols + 1], np.inf)
+    rising = is_last | ~(nxt < absval[:, cand_cols])
+    cand = exists[:, cand_cols] & (kk <= k_hi[:, None]) & on & rising
+    found = np.zeros(a, dtype=bool)
+    crossing = np.full((a, 3), np.nan)
+    if not cand.any():
         return found, crossing
+    r_idx, c_idx = np.nonzero(cand)  # row-major: candidates of a ray in sample order
+    col = cand_cols[c_idx]
+    kval = kk[r_idx, c_idx]
+    is_first = kval == 0
+    is_end = is_last[r_idx, c_idx]
+    mid = np.where(is_first, col + 1, np.where(is_end, col - 1, col))
+    c1, c2, c3 = mid - 1, mid, mid + 1
+    y1, y2, y3 = values[r_idx, c1], values[r_idx, c2], values[r_idx, c3]
+    x1, x2, x3 = grid[r_idx, c1], grid[r_idx, c2], grid[r_idx, c3]
+    # the quadratic needs true values: replace the "provably off the band" placeholders
+    cand_slot = _sub(slot, r_idx)
+    for y, x in ((y1, x1), (y2, x2), (y3, x3)):
+        lazy = np.flatnonzero(np.isinf(y))
+        if lazy.size:
+            y[lazy] = _grid_values(grids, x[lazy], _sub(cand_slot, lazy), exact_outside=True)
+    ok, pts = _zero_crossings(x1, y1, x2, y2, x3, y3)
+    if ok.any():
+        good_r, good_i = r_idx[ok], np.flatnonzero(ok)
+        # first good candidate per ray (candidates are sorted by ray, then sample)
+        uniq, first_pos = np.unique(good_r, return_index=True)
+        found[uniq] = True
+        crossing[uniq] = pts[good_i[first_pos]]
+    return found, crossing

@@ -15,13 +15,14 @@ import numpy as np
 import pytest
 
 from graspnet_planar.errors import GeometryError, GraspArrayError, NonFiniteError, SourceDataError
+from graspnet_planar.scoring import sdf as sdf_module
 from graspnet_planar.scoring.contacts import (
     JawContacts,
     critical_friction,
     friction_cone_angles,
     friction_grid_score,
 )
-from graspnet_planar.scoring.sdf import SdfContactFinder, SignedDistanceField
+from graspnet_planar.scoring.sdf import SdfContactFinder, SignedDistanceField, StackedSdfContactFinder
 
 trimesh = pytest.importorskip("trimesh")
 pytest.importorskip("open3d")
@@ -571,3 +572,113 @@ def test_degenerate_contacts():
     assert len(JawContacts.concatenate([contacts, contacts])) == 4
     with pytest.raises(GraspArrayError):
         JawContacts(np.ones(2, dtype=bool), np.zeros((3, 2, 3)), np.zeros((2, 2, 3)))
+
+
+# ---------------------------------------------------------------------- several objects in one search
+def edge_sdf(dims: tuple[int, int, int], res: float, origin: list[float], slope: float = 1.0) -> SignedDistanceField:
+    """A curved wall whose surface band runs into the grid's upper x face and all four side faces:
+    contacts on the grid boundary (dex-net's clamp and zero node beyond the last), and rays that
+    start outside the grid right next to the band (exact outside values, KD-tree). A small
+    ``slope`` widens the band over the whole normal stencil (dex-net's exact SVD plane fit)."""
+    x = np.arange(dims[0], dtype=np.float64) * res
+    wall = (dims[0] - 1.4) * res  # between the last two nodes
+    y = np.arange(dims[1], dtype=np.float64)[None, :, None] * res
+    values = (x - wall)[:, None, None] + 0.03 * (x - wall)[:, None, None] ** 2 / res + 0.01 * y * y / res
+    values = slope * values
+    return SignedDistanceField(np.broadcast_to(values, dims).copy(), origin, res)
+
+
+def edge_grasps(sdf: SignedDistanceField, rng: np.random.Generator, n: int):
+    """Grasps across the wall of :func:`edge_sdf`, some from outside the grid, some along its faces."""
+    res, origin, dims = sdf.resolution, sdf.origin, np.array(sdf.dims)
+    cells = np.stack([rng.uniform(dims[0] - 6, dims[0] + 1, n),
+                      rng.choice([0.0, 0.3, dims[1] - 1.0, dims[1] - 1.2, 7.0], n),
+                      rng.choice([0.0, dims[2] - 1.0, 4.5, 10.0], n)], axis=1)  # fmt: skip
+    axis = np.array([1.0, 0.0, 0.0]) + rng.normal(scale=0.05, size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    return origin + cells * res, axis, rng.uniform(2.0, 12.0, n) * res
+
+
+def test_stacked_search_is_bit_identical_to_one_search_per_object(
+    rng, monkeypatch, box_mesh, box_sdf, sphere_mesh, sphere_sdf, cylinder_mesh, cylinder_sdf
+):
+    """Grasps of seven grids (different dims, origins, cell sizes; one listed twice) in one shuffled
+    search give exactly what each grid's own finder gives: misses, rays from outside the grid, zero
+    widths, contacts on the grid boundary, unequal groups and an empty one."""
+    moved = trimesh.creation.capsule(height=0.04, radius=0.012)
+    moved.apply_translation([0.2, -0.1, 0.35])
+    moved_sdf = SignedDistanceField.from_mesh(moved.vertices, moved.faces, resolution=0.0015, padding=3)
+    edge = edge_sdf((30, 24, 20), 2.0**-8, [0.5, 0.25, -0.125])
+    edge2 = edge_sdf((26, 31, 17), 0.0031, [-0.3, 0.1, 0.2])
+    flat = edge_sdf((22, 19, 27), 0.0022, [0.1, 0.0, 0.05], slope=0.1)
+    sdfs = [box_sdf, sphere_sdf, edge, cylinder_sdf, moved_sdf, sphere_sdf, edge2, flat]
+    groups = []
+    for mesh, size in ((box_mesh, 60), (sphere_mesh, 45), (edge, 80), (cylinder_mesh, 0), (moved, 33),
+                       (sphere_mesh, 7), (edge2, 41), (flat, 40)):  # fmt: skip
+        if isinstance(mesh, SignedDistanceField):
+            center, axis, width = edge_grasps(mesh, rng, size)
+        else:
+            center, axis, width = object_grasps(mesh, rng, size)
+        if size:
+            width[0] = 0.0  # zero width
+            center[-1] += 1.0  # far away: misses the grid
+        groups.append((center, axis, width))
+    assert len({sdf.dims for sdf in sdfs}) == 6 and len({sdf.resolution for sdf in sdfs}) == 7
+
+    # each object on its own finder
+    alone = [SdfContactFinder(sdf).find_contacts(*g) for sdf, g in zip(sdfs, groups, strict=True)]
+
+    # all together, shuffled, spied on: the rare paths must be taken
+    calls = {"outside": set(), "exact normal": 0}
+    outside_values = SignedDistanceField._outside_values
+
+    def spy_outside(self, g):
+        calls["outside"].add(id(self))
+        return outside_values(self, g)
+
+    exact_normal = sdf_module._exact_plane_normal
+
+    def spy_exact(points, values):
+        calls["exact normal"] += 1
+        return exact_normal(points, values)
+
+    monkeypatch.setattr(SignedDistanceField, "_outside_values", spy_outside)
+    monkeypatch.setattr(sdf_module, "_exact_plane_normal", spy_exact)
+    index = np.concatenate([np.full(len(g[2]), i) for i, g in enumerate(groups)])
+    center, axis, width = (np.concatenate([g[j] for g in groups]) for j in range(3))
+    order = rng.permutation(index.size)
+    for stack in (StackedSdfContactFinder(sdfs), StackedSdfContactFinder(sdfs, chunk_size=50, block_samples=3)):
+        together = stack.find_contacts(index[order], center[order], axis[order], width[order])
+        back = np.empty_like(order)
+        back[order] = np.arange(order.size)
+        together = together[back]
+        start = 0
+        for i, expected in enumerate(alone):
+            got = together[start : start + len(expected)]
+            start += len(expected)
+            np.testing.assert_array_equal(got.found, expected.found, err_msg=f"object {i}")
+            np.testing.assert_array_equal(got.points, expected.points, err_msg=f"object {i}")
+            np.testing.assert_array_equal(got.normals, expected.normals, err_msg=f"object {i}")
+    assert calls["outside"] == {id(edge), id(edge2), id(flat)}  # (the padded grids never need them)
+    assert calls["exact normal"] > 0
+    # the sample exercises jaw contacts and misses on every object, and on the edge grids' boundary
+    for sdf, expected in zip(sdfs, alone, strict=True):
+        assert len(expected) == 0 or 0 < expected.jaw_found.sum() < expected.jaw_found.size, sdf.dims
+    assert sum(int(expected.found.sum()) for expected in alone) > 50
+    for grid, contacts in ((edge, alone[2]), (edge2, alone[6]), (flat, alone[7])):
+        on_grid = grid.grid_from_object(contacts.points[contacts.jaw_found])
+        assert (on_grid[:, 0] > grid.dims[0] - 1.5).any()
+        assert (on_grid[:, 1] <= 0.5).any() and (on_grid[:, 2] >= grid.dims[2] - 1.5).any()
+
+
+def test_stacked_search_input_errors(box_sdf, sphere_sdf):
+    stack = StackedSdfContactFinder([box_sdf, sphere_sdf])
+    one = ([[0.0, 0.0, 0.0]], [[1.0, 0.0, 0.0]], [0.05])
+    with pytest.raises(GraspArrayError, match=r"sdf_index must lie in \[0, 2\).*row 0 = 2"):
+        stack.find_contacts([2], *one)
+    with pytest.raises(GraspArrayError, match="sdf_index must be integers of shape"):
+        stack.find_contacts([0.0], *one)
+    with pytest.raises(GraspArrayError, match="sdf_index must be integers of shape"):
+        stack.find_contacts([0, 1], *one)
+    assert len(stack.find_contacts(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))) == 0
+    assert len(StackedSdfContactFinder([]).find_contacts([], np.zeros((0, 3)), np.zeros((0, 3)), [])) == 0
