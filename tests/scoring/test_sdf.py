@@ -659,6 +659,11 @@ def test_stacked_search_is_bit_identical_to_one_search_per_object(
             np.testing.assert_array_equal(got.found, expected.found, err_msg=f"object {i}")
             np.testing.assert_array_equal(got.points, expected.points, err_msg=f"object {i}")
             np.testing.assert_array_equal(got.normals, expected.normals, err_msg=f"object {i}")
+    # the stack made each grid's own node table a view of its one table: same numbers alone too
+    for sdf, g, expected in zip(sdfs, groups, alone, strict=True):
+        again = SdfContactFinder(sdf).find_contacts(*g)
+        np.testing.assert_array_equal(again.points, expected.points)
+        np.testing.assert_array_equal(again.normals, expected.normals)
     assert calls["outside"] == {id(edge), id(edge2), id(flat)}  # (the padded grids never need them)
     assert calls["exact normal"] > 0
     # the sample exercises jaw contacts and misses on every object, and on the edge grids' boundary
