@@ -158,7 +158,11 @@ def _can_reach(grasps: Grasps6D, reach: _FloatArray, low: _FloatArray, high: _Fl
 
 
 def dexnet_frame(
-    rotation: _FloatArray, translation: _FloatArray, depth: _FloatArray, pose: npt.NDArray[np.float32]
+    rotation: _FloatArray,
+    translation: _FloatArray,
+    depth: _FloatArray,
+    pose: npt.NDArray[np.float32],
+    object_index: _IntArray | None = None,
 ) -> tuple[_FloatArray, _FloatArray]:
     """Fingertip centres and closing axes in the object frame, as ``collision_detection`` builds
     its dex-net grasps.
@@ -169,13 +173,32 @@ def dexnet_frame(
     the dot product add exactly), then one stacked ``np.matmul`` of the float32 inverse with each
     homogeneous centre, a (4, 4) by (4, 1) product per grasp as in graspnetAPI (so the rounding is
     the same; checked bit for bit against the per-grasp loop in ``tests/scoring/test_evaluator.py``).
+
+    Parameters
+    ----------
+    rotation : (n, 3, 3) float
+    translation : (n, 3) float
+    depth : (n,) float
+        The grasps, camera frame.
+    pose : (4, 4) or (k, 4, 4) float32
+        Object → camera: one pose for every grasp, or k poses with ``object_index``.
+    object_index : (n,) int, optional
+        With k poses: each grasp's pose (the inverse of each pose with grasps is computed once).
     """
     n = rotation.shape[0]
-    inverse = np.linalg.inv(pose)  # float32, as np.linalg.inv(obj_pose) in graspnetAPI
+    pose = np.asarray(pose)
+    if object_index is None:
+        inverse = np.linalg.inv(pose)  # float32, as np.linalg.inv(obj_pose) in graspnetAPI
+        inverse_each = np.broadcast_to(inverse, (n, 4, 4))
+        transposed = pose[:3, :3].T[None]
+    else:  # the poses of the objects with grasps only (as graspnetAPI inverts them)
+        used, each = np.unique(object_index, return_inverse=True)
+        inverse_each = np.linalg.inv(pose[used])[each]
+        transposed = np.ascontiguousarray(np.swapaxes(pose[used, :3, :3], 1, 2))[each]
     center = rotation[:, :, 0] * depth[:, None] + translation
     homogeneous = np.concatenate([center, np.ones((n, 1))], axis=1)[:, :, None]
-    centers = np.matmul(np.broadcast_to(inverse, (n, 4, 4)), homogeneous)[:, :3, 0]
-    axes = np.matmul(pose[:3, :3].T[None], rotation)[:, :, 1]
+    centers = np.matmul(inverse_each, homogeneous)[:, :3, 0]
+    axes = np.matmul(transposed, rotation)[:, :, 1]
     return np.ascontiguousarray(centers, dtype=np.float64), np.ascontiguousarray(axes, dtype=np.float64)
 
 
@@ -203,17 +226,21 @@ def stacked_contact_finder(finders: Sequence[SdfContactFinder]) -> StackedSdfCon
 
 def collide_object(
     grasps: Grasps6D,
+    reachable: _BoolArray,
     box: tuple[_FloatArray, _FloatArray],
     scene_points: _FloatArray,
     table_points: _FloatArray,
     protocol: Protocol,
-) -> tuple[_BoolArray, _BoolArray, _BoolArray]:
+) -> tuple[_BoolArray, _BoolArray]:
     """``collision_detection`` for the grasps assigned to one object: the crop and the point test.
 
     Parameters
     ----------
     grasps : Grasps6D
         n grasps in the camera frame (widths already clipped).
+    reachable : (n,) bool
+        :func:`_can_reach` of the grasps and ``box``: only these are tested (the others touch
+        nothing: no collision, empty).
     box : ((3,), (3,)) float
         The object's crop box: its posed model points' bounds ± ``protocol.crop_margin``.
     scene_points : (m, 3) float
@@ -226,17 +253,15 @@ def collide_object(
     Returns
     -------
     collision, empty : (n,) bool
-    reachable : (n,) bool
-        The gripper may touch the crop box (False: nothing between the fingers, no collision).
     """
     n = len(grasps)
     low, high = box
-    reachable = _can_reach(grasps, gripper_reach(grasps, protocol.gripper), low, high)
     collision = np.zeros(n, dtype=bool)
     empty = np.full(n, protocol.empty_threshold > 0)
     check = np.flatnonzero(reachable)
     if check.size == 0:
-        return collision, empty, reachable
+        return collision, empty
+    tested = grasps if check.size == n else grasps[check]
     # the crop (strict, graspnetAPI's); for a few grasps, thinned to the points near some gripper
     # (points outside every gripper's bounding box lie in no region, so no count changes)
     workspace = np.concatenate([scene_points[in_open_box(scene_points, low, high)],
@@ -245,15 +270,15 @@ def collide_object(
     if exhaustive:
         pass
     elif check.size <= _THIN_MAX_GRASPS:
-        workspace = workspace[_near_grippers(workspace, grasps[check], protocol.gripper)]
+        workspace = workspace[_near_grippers(workspace, tested, protocol.gripper)]
     else:
-        workspace = workspace[_near_union_box(workspace, grasps[check], protocol.gripper)]
+        workspace = workspace[_near_union_box(workspace, tested, protocol.gripper)]
     checker = PointCollisionChecker(
         workspace, protocol.gripper, empty_threshold=protocol.empty_threshold, exhaustive=exhaustive
     )
-    result = checker.check(grasps[check])
+    result = checker.check(tested)
     collision[check], empty[check] = result.collision, result.empty
-    return collision, empty, reachable
+    return collision, empty
 
 
 def judge_objects(
@@ -268,10 +293,12 @@ def judge_objects(
 ) -> tuple[_BoolArray, _BoolArray, _FloatArray, _BoolArray]:
     """``collision_detection`` and ``get_grasp_score`` for a view's grasps, each on its assigned object.
 
-    Collision runs object by object (:func:`collide_object`, each on its own crop); then the
-    grasps that are neither colliding nor empty go, all objects together, through one SDF contact
-    search (:class:`~graspnet_planar.scoring.sdf.StackedSdfContactFinder`, the same bits as one
-    search per object) and the friction grid.
+    The reach test (each grasp against its object's box) runs for all grasps at once, the crop and
+    collision test object by object (:func:`collide_object`, each on its own crop); then the
+    grasps that are neither colliding nor empty go, all objects together, through the dex-net
+    frames, one SDF contact search (:class:`~graspnet_planar.scoring.sdf.StackedSdfContactFinder`,
+    the same bits as one search per object) and the friction grid. Every step is per grasp, with
+    that grasp's box, pose and SDF: the same numbers as object by object.
 
     Parameters
     ----------
@@ -304,25 +331,25 @@ def judge_objects(
     collision = np.zeros(n, dtype=bool)
     empty = np.full(n, protocol.empty_threshold > 0)
     friction = np.full(n, -1.0)
-    reachable = np.zeros(n, dtype=bool)
-    rows, slots, centers, axes = [], [], [], []
-    for i in np.unique(object_index).tolist():
+    if n == 0:
+        return collision, empty, friction, np.zeros(0, dtype=bool)
+    objects = np.unique(object_index).tolist()
+    low = np.zeros((objects[-1] + 1, 3))
+    high = np.zeros((objects[-1] + 1, 3))
+    for i in objects:
+        low[i], high[i] = boxes[i]
+    reachable = _can_reach(grasps, gripper_reach(grasps, protocol.gripper), low[object_index], high[object_index])
+    for i in objects:
         members = np.flatnonzero(object_index == i)
-        part = grasps[members]
-        c, e, r = collide_object(part, boxes[i], scene_points, table_points, protocol)
-        collision[members], empty[members], reachable[members] = c, e, r
-        ok = np.flatnonzero(r & ~c & ~e)
-        if ok.size:
-            center, axis = dexnet_frame(part.rotation[ok], part.translation[ok], part.depth[ok], poses[i])
-            rows.append(members[ok])
-            slots.append(np.full(ok.size, i, dtype=np.intp))
-            centers.append(center)
-            axes.append(axis)
-    if rows:
-        tested = np.concatenate(rows)
-        contacts = contact_search.find_contacts(
-            np.concatenate(slots), np.concatenate(centers), np.concatenate(axes), grasps.width[tested]
+        collision[members], empty[members] = collide_object(
+            grasps[members], reachable[members], boxes[i], scene_points, table_points, protocol
         )
+    tested = np.flatnonzero(reachable & ~collision & ~empty)
+    if tested.size:
+        centers, axes = dexnet_frame(
+            grasps.rotation[tested], grasps.translation[tested], grasps.depth[tested], poses, object_index[tested]
+        )
+        contacts = contact_search.find_contacts(object_index[tested], centers, axes, grasps.width[tested])
         friction[tested] = friction_grid_score(contacts, protocol.friction_coefficients)
     return collision, empty, friction, reachable
 

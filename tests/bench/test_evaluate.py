@@ -19,6 +19,15 @@ from graspnet_planar.conversions import grasps6d_from_rows, grasps6d_to_rows
 from graspnet_planar.errors import ConfigError
 from graspnet_planar.grasps import Grasps6D
 from graspnet_planar.scoring.collision import table_slab_points
+from graspnet_planar.scoring.contacts import friction_grid_score
+from graspnet_planar.scoring.evaluator import (
+    _can_reach,
+    collide_object,
+    dexnet_frame,
+    gripper_reach,
+    judge_objects,
+    transform_points,
+)
 from graspnet_planar.scoring.evaluator import nearest_object as _nearest_object
 from graspnet_planar.scoring.sdf import SdfContactFinder, SignedDistanceField
 from graspnet_planar.sources.graspnet import GraspNetDataset
@@ -482,6 +491,47 @@ def test_inputs_are_not_modified(tiny_tree, rng):
     for view, poses in gt.object_poses.items():
         np.testing.assert_array_equal(poses, gt_before[1][view])
     assert (grasps.width > P.max_width).any()
+
+
+def test_judge_objects_is_the_object_by_object_judgement(tiny_tree, rng):
+    """One reach test, one frame change and one SDF search for the whole view give, grasp for
+    grasp, the bits of judging each object alone (its reach test, collision, dex-net frame and
+    its own SDF finder), on every view, with unequal groups and an object without grasps."""
+    ds = GraspNetDataset(tiny_tree)
+    gt = SceneGroundTruth.load(ds, 0, "realsense", P)
+    tested = 0
+    for view in VIEWS:
+        grasps = varied_predictions(ds, 0, "realsense", view, rng)
+        grasps = grasps.replace(width=np.clip(grasps.width, 0.0, P.max_width))
+        posed, scene, owner, tree = gt.posed_models(view)
+        object_index = _nearest_object(grasps.translation, scene, owner, tree)
+        if view == 1:  # leave one object without grasps
+            keep = object_index != object_index[0]
+            grasps, object_index = grasps[keep], object_index[keep]
+        boxes = {i: (posed[i].min(axis=0) - P.crop_margin, posed[i].max(axis=0) + P.crop_margin)
+                 for i in np.unique(object_index).tolist()}  # fmt: skip
+        table = transform_points(gt.table_points, gt.table_poses[view])
+        poses = gt.object_poses[view]
+        got = judge_objects(grasps, object_index, boxes, scene, table, poses, gt.contact_search, P)
+        expected = [np.zeros(len(grasps), dtype=bool), np.zeros(len(grasps), dtype=bool),
+                    np.full(len(grasps), -1.0), np.zeros(len(grasps), dtype=bool)]  # fmt: skip
+        for i, box in boxes.items():
+            rows = np.flatnonzero(object_index == i)
+            part = grasps[rows]
+            reach = _can_reach(part, gripper_reach(part, P.gripper), *box)
+            collision, empty = collide_object(part, reach, box, scene, table, P)
+            ok = reach & ~collision & ~empty
+            center, axis = dexnet_frame(part.rotation[ok], part.translation[ok], part.depth[ok], poses[i])
+            contacts = SdfContactFinder(gt.contact_finders[i].sdf).find_contacts(center, axis, part.width[ok])
+            friction = np.full(len(part), -1.0)
+            friction[ok] = friction_grid_score(contacts, P.friction_coefficients)
+            for out, value in zip(expected, (collision, empty, friction, reach), strict=True):
+                out[rows] = value
+            tested += int(ok.sum())
+        for name, ours, theirs in zip(("collision", "empty", "friction", "reachable"), got, expected, strict=True):
+            np.testing.assert_array_equal(ours, theirs, err_msg=f"view {view}: {name}")
+        assert len(boxes) >= 2 and (got[2] > 0).any() and (got[2] < 0).any()
+    assert tested > 100
 
 
 def test_degenerate_submissions_do_not_crash(tiny_tree, rng):

@@ -39,6 +39,25 @@ def test_dexnet_frame_is_bitwise_the_per_grasp_loop(rng):
         np.testing.assert_array_equal(ours[1], theirs[1])
 
 
+def test_dexnet_frame_of_several_objects_is_bitwise_the_per_grasp_loop(rng):
+    """One call for the grasps of k objects (each with its pose) gives graspnetAPI's per-grasp bits."""
+    k, n = 7, 400
+    poses = np.tile(np.eye(4, dtype=np.float32), (k, 1, 1))
+    poses[:, :3, :3] = random_rotations(rng, k).astype(np.float32)
+    poses[:, :3, 3] = (rng.normal(size=(k, 3)) * 0.3).astype(np.float32)
+    object_index = rng.integers(0, k - 1, n)  # object k-1 has no grasp
+    rotation = random_rotations(rng, n)
+    rotation[::2] = top_down_rotation(rng.uniform(-np.pi / 2, np.pi / 2, n))[::2]
+    translation = rng.normal(size=(n, 3)) * 0.3
+    depth = rng.uniform(0.005, 0.04, n)
+    centers, axes = dexnet_frame(rotation, translation, depth, poses, object_index)
+    for i in range(k - 1):
+        rows = object_index == i
+        theirs = _dexnet_frame_loop(rotation[rows], translation[rows], depth[rows], poses[i])
+        np.testing.assert_array_equal(centers[rows], theirs[0])
+        np.testing.assert_array_equal(axes[rows], theirs[1])
+
+
 def test_thinning_keeps_every_point_of_every_region(rng):
     """Points dropped by either thinning lie in no region: the collision and empty verdicts agree."""
     gripper = GripperSpec()
