@@ -77,6 +77,16 @@ quadratics), so with two roots in ``[0, 10]`` dex-net keeps the smaller one; whe
 LAPACK decides (a near-double root, or ``w2 == 0``, which ``np.roots`` strips) we call
 ``np.linalg.solve`` / ``np.roots`` exactly as dex-net does. Degenerate grasps where dex-net would
 crash (zero width, or samples that coincide after the float32 cast) simply find no contact here.
+
+Several objects at once (:class:`StackedSdfContactFinder`).
+    The evaluator closes a few grasps on each of a view's objects; one march per object would be
+    mostly numpy call overhead. The stacked finder marches the rays of all objects together: each
+    step reads its grid's parameters (cell size, origin, node-table offset and strides, grid and
+    band boxes, surface threshold) per ray from a table with one row per SDF (:class:`_Grids`),
+    the node pairs of all SDFs sit in one flat table, and the outside-the-grid values go through
+    each SDF's own KD-tree. Every operation is elementwise (or, for the normals' scatter, einsum's
+    own per-row loops), so a grasp gets the same bits as on its own finder; ``SdfContactFinder``
+    is the one-SDF case of the same code.
 """
 
 from __future__ import annotations
@@ -1082,6 +1092,10 @@ class StackedSdfContactFinder:
         Grasps processed together (all objects counted); bounds the working memory.
     block_samples : int
         Samples per jaw examined per pass; a jaw stops at its first contact.
+    alone_above : int
+        An object with more grasps than this in a call is marched on its own (its grid's
+        parameters then need no per-ray gathers, which cost more than the calls they save at
+        label-pipeline sizes); the rest go together. The results do not depend on it.
 
     Notes
     -----
@@ -1090,14 +1104,19 @@ class StackedSdfContactFinder:
     """
 
     def __init__(
-        self, sdfs: Sequence[SignedDistanceField], *, chunk_size: int = 4096, block_samples: int = 8
+        self,
+        sdfs: Sequence[SignedDistanceField],
+        *,
+        chunk_size: int = 4096,
+        block_samples: int = 8,
+        alone_above: int = 256,
     ) -> None:
         sdfs = tuple(sdfs)
         for i, sdf in enumerate(sdfs):
             if not isinstance(sdf, SignedDistanceField):
                 raise TypeError(f"sdfs[{i}] must be a SignedDistanceField, got {type(sdf).__name__}")
-        if chunk_size < 1 or block_samples < 1:
-            raise ValueError("chunk_size and block_samples must be >= 1")
+        if chunk_size < 1 or block_samples < 1 or alone_above < 0:
+            raise ValueError("chunk_size and block_samples must be >= 1, alone_above >= 0")
         distinct: list[SignedDistanceField] = []
         slot_of = []
         for sdf in sdfs:
@@ -1109,6 +1128,7 @@ class StackedSdfContactFinder:
         self.sdfs = sdfs
         self.chunk_size = int(chunk_size)
         self.block_samples = int(block_samples)
+        self.alone_above = int(alone_above)
         self._distinct = tuple(distinct)
         self._slot_of = np.asarray(slot_of, dtype=np.intp)
         self._table: _Grids | None = None
@@ -1172,18 +1192,43 @@ class StackedSdfContactFinder:
                 f"sdf_index must lie in [0, {len(self.sdfs)}): {outside.size} rows do not "
                 f"(rows {outside[:10].tolist()}, row {int(outside[0])} = {int(index[outside[0]])})"
             )
-        grids = self._grids()
-        slot = None if len(self._distinct) == 1 else self._slot_of[index]
-        parts = []
-        for start in range(0, n, self.chunk_size):
-            stop = min(n, start + self.chunk_size)
-            rows = slice(start, stop)
-            parts.append(self._chunk(grids, _sub(slot, rows), center[rows], axis[rows], widths[rows]))
-        return JawContacts(
-            np.concatenate([p[0] for p in parts]),
-            np.concatenate([p[1] for p in parts]),
-            np.concatenate([p[2] for p in parts]),
-        )
+        found = np.zeros(n, dtype=bool)
+        points = np.full((n, 2, 3), np.nan)
+        normals = np.full((n, 2, 3), np.nan)
+        if len(self._distinct) == 1:
+            self._search(self._grids(), None, np.arange(n), center, axis, widths, (found, points, normals))
+            return JawContacts(found, points, normals)
+        slot = self._slot_of[index]
+        # an object with many grasps is marched on its own grid (one-SDF parameters need no
+        # per-ray gathers, and its calls are few per grasp anyway); the others all together
+        counts = np.bincount(slot, minlength=len(self._distinct))
+        together = np.ones(n, dtype=bool)
+        for s in np.flatnonzero(counts > self.alone_above).tolist():
+            rows = np.flatnonzero(slot == s)
+            together[rows] = False
+            self._search(self._distinct[s]._solo(), None, rows, center, axis, widths, (found, points, normals))
+        rows = np.flatnonzero(together)
+        if rows.size:
+            self._search(self._grids(), slot[rows], rows, center, axis, widths, (found, points, normals))
+        return JawContacts(found, points, normals)
+
+    def _search(
+        self,
+        grids: _Grids,
+        slot: npt.NDArray[np.intp] | None,
+        rows: npt.NDArray[np.intp],
+        center: npt.NDArray[np.float64],
+        axis: npt.NDArray[np.float64],
+        widths: npt.NDArray[np.float64],
+        out: tuple[npt.NDArray[np.bool_], npt.NDArray[np.float64], npt.NDArray[np.float64]],
+    ) -> None:
+        """Contacts of the grasps ``rows`` (``slot``: their rows of ``grids``), chunk by chunk, into ``out``."""
+        for start in range(0, rows.size, self.chunk_size):
+            part = rows[start : start + self.chunk_size]
+            found, points, normals = self._chunk(
+                grids, _sub(slot, slice(start, start + self.chunk_size)), center[part], axis[part], widths[part]
+            )
+            out[0][part], out[1][part], out[2][part] = found, points, normals
 
     # ------------------------------------------------------------------ internals
     def _chunk(

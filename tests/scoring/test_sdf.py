@@ -647,7 +647,13 @@ def test_stacked_search_is_bit_identical_to_one_search_per_object(
     index = np.concatenate([np.full(len(g[2]), i) for i, g in enumerate(groups)])
     center, axis, width = (np.concatenate([g[j] for g in groups]) for j in range(3))
     order = rng.permutation(index.size)
-    for stack in (StackedSdfContactFinder(sdfs), StackedSdfContactFinder(sdfs, chunk_size=50, block_samples=3)):
+    stacks = (
+        StackedSdfContactFinder(sdfs),
+        StackedSdfContactFinder(sdfs, chunk_size=50, block_samples=3),
+        StackedSdfContactFinder(sdfs, alone_above=40, chunk_size=30),  # the big groups alone, the rest together
+        StackedSdfContactFinder(sdfs, alone_above=0),  # every object alone
+    )
+    for stack in stacks:
         together = stack.find_contacts(index[order], center[order], axis[order], width[order])
         back = np.empty_like(order)
         back[order] = np.arange(order.size)
