@@ -86,9 +86,11 @@ Ground truth (``eval_scene`` set-up; ``get_scene_models``, ``get_model_poses``).
     moved by ``np.linalg.inv(pose)`` of the float32 pose (a float32 inverse), closing axis =
     column 1 of ``poseᵀ[:3, :3]·R`` (``matrix_to_dexnet_params``' binormal), width = the clipped
     width. :class:`~graspnet_planar.scoring.sdf.SdfContactFinder` closes the jaws as dex-net's
-    ``close_fingers``; ``get_grasp_score`` walks μ = 1.2, 1.0, …, 0.2 and returns the last μ
-    before the first failure (−1 if 1.2 fails). With fixed contacts the test
-    ``α > arctan(μ)`` is monotone in μ, so that is the smallest passing μ of the list
+    ``close_fingers`` (here one :class:`~graspnet_planar.scoring.sdf.StackedSdfContactFinder`
+    search for all objects of the view: the same bits as one search per object);
+    ``get_grasp_score`` walks μ = 1.2, 1.0, …, 0.2 and returns the last μ before the first
+    failure (−1 if 1.2 fails). With fixed contacts the test ``α > arctan(μ)`` is monotone in μ,
+    so that is the smallest passing μ of the list
     (:func:`~graspnet_planar.scoring.contacts.friction_grid_score`).
 8. Ranking and precision (``eval_scene``).
     Per-object lists in model order, concatenated, sorted by ``np.argsort(-score)`` (the same
