@@ -325,11 +325,26 @@ def run_untrained(row: Row, ctx: dict[str, Any]) -> dict[str, Any]:
 # -- report --------------------------------------------------------------------------------------------
 
 
-def collect(out: Path, rows: list[Row], seeds: list[int]) -> list[dict[str, Any]]:
+def collect(
+    out: Path, rows: list[Row], seeds: list[int], hashes: dict[tuple[str, int | None], str]
+) -> list[dict[str, Any]]:
+    """Stored units of ``rows`` whose recipe hash is ``hashes[(row, seed)]`` (others are not this
+    recipe's: left out, with a line saying so)."""
+
+    def current(path: Path, key: tuple[str, int | None]) -> bool:
+        if not path.is_file():
+            return False
+        stored = read_json(path).get("recipe_hash")
+        if stored != hashes[key]:
+            print(f"{path}: recipe {stored}, not the current {hashes[key]}: left out of the report", flush=True)
+            return False
+        return True
+
     collected = []
     for row in rows:
-        units = [read_json(p) for s in seeds if (p := out / "results" / row.key / f"seed{s}.json").is_file()]
+        units = [read_json(p) for s in seeds if current(p := out / "results" / row.key / f"seed{s}.json", (row.key, s))]
         untrained = out / "results" / row.key / "untrained.json"
+        untrained_ok = current(untrained, (row.key, None))
         paper = PAPER_AP.get(row.paper, {}).get("realsense")
         collected.append({
             "row": row.label,
@@ -341,7 +356,7 @@ def collect(out: Path, rows: list[Row], seeds: list[int]) -> list[dict[str, Any]
             "AP": [u["AP"] for u in units],
             "AP0.8": [u["AP0.8"] for u in units],
             "AP0.4": [u["AP0.4"] for u in units],
-            "untrained_AP": read_json(untrained)["AP"] if untrained.is_file() else None,
+            "untrained_AP": read_json(untrained)["AP"] if untrained_ok else None,
             "iterations": units[0]["iterations"] if units else None,
             "train_seconds": [u["train_seconds"] for u in units],
             "loss_flattened": [u["loss_flattened"] for u in units],
@@ -417,8 +432,9 @@ def plot_curves(path: Path, title: str, curves: dict[str, list[list[float]]]) ->
     image.save(path)
 
 
-def write_report(out: Path, docs: Path, meta: dict[str, Any], rows: list[Row], seeds: list[int]) -> dict[str, Any]:
-    collected = collect(out, rows, seeds)
+def write_report(out: Path, docs: Path, meta: dict[str, Any], rows: list[Row], seeds: list[int],
+                 hashes: dict[tuple[str, int | None], str]) -> dict[str, Any]:
+    collected = collect(out, rows, seeds, hashes)
     data = {
         "benchmark": meta["benchmark"],
         "label_upper_bound": meta["label_upper_bound"],
@@ -622,7 +638,8 @@ def main() -> int:
         "overrides": args.overrides,
         "out_shown": os.path.relpath(out) if not out.is_absolute() else str(out),
     }
-    write_report(out, args.docs, meta, rows, args.seeds)
+    hashes = {(row.key, seed): unit_hash(row, seed, ctx) for row in rows for seed in [None, *args.seeds]}
+    write_report(out, args.docs, meta, rows, args.seeds, hashes)
     print(f"wrote {args.docs / 'results.md'} and {args.docs / 'results' / 'cpu-benchmark.json'}")
     if stopped:
         print(f"stopped after {args.max_minutes} minutes; run the same command again to go on")

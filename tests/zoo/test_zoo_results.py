@@ -66,3 +66,9 @@ def test_zoo_results_writes_the_schema_and_resumes(tiny_tree: Path, tiny_shards:
     aside = [p.name for p in (out / "results" / "ggcnn2").iterdir()]
     assert any(name.startswith("seed0.") and name != "seed0.json" for name in aside), aside
     assert any(p.name.startswith("seed0.") for p in (out / "runs" / "cpu_ggcnn2").iterdir())
+
+    # a report for yet another recipe shows none of the stored units (they are not its results)
+    fifth = run(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "--set", "train.max_iters=6", "--report")
+    assert "training" not in fifth and "left out of the report" in fifth
+    (row,) = json.loads((docs / "results" / "cpu-benchmark.json").read_text())["rows"]
+    assert row["seeds"] == [] and row["untrained_AP"] is None
