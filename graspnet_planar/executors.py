@@ -142,9 +142,19 @@ def make_executor(kind: str = "local", *, jobs: int = 1, scheduler: str | None =
         raise ConfigError("--executor dask needs dask[distributed]: pip install 'graspnet-planar[dask]'") from exc
     cluster = None
     if scheduler is None:
-        cluster = LocalCluster(
-            n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
-        )
+        import dask.config
+
+        # Dask's nannies start workers with MALLOC_TRIM_THRESHOLD_=65536, which also freezes glibc's
+        # mmap threshold: every array over 128 KiB is then a fresh mmap and munmap, zeroed pages
+        # and all. Scoring allocates such arrays per view, and under it a worker spent as long in
+        # the kernel as in Python (2 scenes x 256 views, -j 2: 44 s of CPU against 16 s for the
+        # process pool). Workers of this cluster keep glibc's defaults.
+        environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ", default={}) or {})
+        environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+            cluster = LocalCluster(
+                n_workers=jobs, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+            )
         client = Client(cluster)
         client.run(watch_parent, os.getpid())  # every worker process (the nannies live in this process)
     else:

@@ -92,3 +92,20 @@ def test_case9_killed_synth_leaves_no_workers(tmp_path) -> None:
     args = [sys.executable, "-c", "from graspnet_planar.cli import main; main()", "synth", str(tmp_path / "out"),
             "--scenes", "0-3", "--views", "64", "-j", "2"]  # fmt: skip
     kill_and_check(args, 2, cwd=tmp_path)
+
+
+def _worker_environ() -> dict[str, str | None]:
+    return {key: os.environ.get(key) for key in ("MALLOC_TRIM_THRESHOLD_", "OMP_NUM_THREADS")}
+
+
+def test_local_dask_workers_keep_glibcs_malloc_defaults() -> None:
+    """Dask's nannies set MALLOC_TRIM_THRESHOLD_=65536, which freezes glibc's mmap threshold: every
+    array over 128 KiB becomes an mmap/munmap pair (scoring spent as long in the kernel as in
+    Python). Our LocalCluster's workers go without it, and keep Dask's single-threaded BLAS."""
+    pytest.importorskip("dask.distributed")
+    from graspnet_planar.executors import make_executor
+
+    with make_executor("dask", jobs=1) as executor:
+        environ = executor.submit(_worker_environ).result(timeout=120)
+    assert environ["MALLOC_TRIM_THRESHOLD_"] is None
+    assert environ["OMP_NUM_THREADS"] == "1"
