@@ -18,6 +18,7 @@ independent). graspnetAPI's ``a'`` and ``b'`` come from ``--oracle-npz`` (the ``
 way.
 
     .venv/bin/python benchmarks/bench_split.py --root TREE [--per-view 1000] [--oracle-npz theirs.npz]
+        [--pred KEPT_SUBMISSION]
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ def main() -> None:
     parser.add_argument("--root", type=Path, required=True)
     parser.add_argument("--per-view", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--pred", type=Path, default=None,
+                        help="keep the submission here and reuse it on later runs (written when missing)")  # fmt: skip
     parser.add_argument("--oracle-npz", type=Path, default=None, help="graspnetAPI timings (bench_evaluate --keep)")
     args = parser.parse_args()
 
@@ -69,15 +72,18 @@ def main() -> None:
     scenes = ds.scene_ids()
     views = {s: ds.view_ids(s, CAMERA) for s in scenes}
     n_views = sum(len(v) for v in views.values())
-    pred = work / "pred"
-    rng = np.random.default_rng(args.seed)
-    t0 = time.perf_counter()
-    with SubmissionWriter(pred, "graspnet-6dof", camera=CAMERA) as writer:
-        for s in scenes:
-            for v in views[s]:
-                writer.write_view(s, CAMERA, v, predictions(args.root, v, args.per_view, rng, scene=s))
-    print(f"{len(scenes)} scenes, {n_views} views, {args.per_view} predictions each: written in "
-          f"{time.perf_counter() - t0:.0f} s", flush=True)  # fmt: skip
+    pred = args.pred if args.pred is not None else work / "pred"
+    if (pred / "submission.json").is_file():
+        print(f"{len(scenes)} scenes, {n_views} views: reusing the submission in {pred}", flush=True)
+    else:
+        rng = np.random.default_rng(args.seed)
+        t0 = time.perf_counter()
+        with SubmissionWriter(pred, "graspnet-6dof", camera=CAMERA) as writer:
+            for s in scenes:
+                for v in views[s]:
+                    writer.write_view(s, CAMERA, v, predictions(args.root, v, args.per_view, rng, scene=s))
+        print(f"{len(scenes)} scenes, {n_views} views, {args.per_view} predictions each: written in "
+              f"{time.perf_counter() - t0:.0f} s", flush=True)  # fmt: skip
     # the SDF cache filled (untimed), and a: loading a scene's ground truth with it warm
     load_s = []
     for s in scenes:
