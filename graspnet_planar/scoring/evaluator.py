@@ -4,9 +4,9 @@ One home for the steps of graspnetAPI 1.2.11's ``eval_grasp`` that decide a gras
 has been selected: assignment to the nearest posed model point (``compute_closest_points``), the
 crop to the assigned object's box ± ``crop_margin`` and the point-model collision / empty test
 (``collision_detection``), and dex-net's force closure on the object's SDF (``get_grasp_score``).
-:func:`judge_objects` runs the collision test object by object and then one SDF contact search for
-all objects' collision-free grasps of a view (the same bits as one search per object, fewer numpy
-calls). :func:`benchmark.evaluate.evaluate_view` calls these functions between its NMS / top-k steps and
+:func:`judge_objects` runs the collision test of all objects of a view in one pass
+(:func:`collide_objects`) and then one SDF contact search for all objects' collision-free grasps
+(the same bits as object by object, fewer numpy calls). :func:`benchmark.evaluate.evaluate_view` calls these functions between its NMS / top-k steps and
 its precision; the label pipeline (``rescore.model = "benchmark"``) and ``graspnet-planar audit``
 call :meth:`EvaluatorScene.judge` on every label, with no NMS and no top-k. Every parameter comes
 from a :class:`~graspnet_planar.protocol.Protocol`; nothing here holds a number of its own.
@@ -42,6 +42,7 @@ __all__ = [
     "EvaluatorScene",
     "Judgement",
     "collide_object",
+    "collide_objects",
     "judge_objects",
     "nearest_object",
     "stacked_contact_finder",
@@ -281,6 +282,82 @@ def collide_object(
     return collision, empty
 
 
+def collide_objects(
+    grasps: Grasps6D,
+    object_index: _IntArray,
+    reachable: _BoolArray,
+    low: _FloatArray,
+    high: _FloatArray,
+    scene_points: _FloatArray,
+    table_points: _FloatArray,
+    protocol: Protocol,
+) -> tuple[_BoolArray, _BoolArray]:
+    """:func:`collide_object` for every object of a view at once: the same collision and empty.
+
+    The crops of all objects are one (objects, points) comparison (``in_open_box``'s strict test
+    on every axis); every object whose (reachable grasp, cropped point) pairs fit the exhaustive
+    budget (:data:`_EXHAUSTIVE_PAIRS`, as in :func:`collide_object`) becomes one group, its
+    reachable grasps with exactly its own crop, and one
+    :meth:`~graspnet_planar.scoring.collision.PointCollisionChecker.count_groups` tests them all
+    (per group the z broadcast, then the region test of every group's slab pairs at once: the
+    same counts and bits as the per-object checker). Objects over the budget go through
+    :func:`collide_object` one by one (the thinned paths).
+
+    Parameters
+    ----------
+    grasps : Grasps6D
+        n grasps in the camera frame (widths already clipped).
+    object_index : (n,) int
+        Each grasp's object: a row of ``low`` and ``high``.
+    reachable : (n,) bool
+        :func:`_can_reach` of each grasp and its object's box: only these are tested.
+    low, high : (k, 3) float
+        The objects' crop boxes (rows of objects without grasps are not read).
+    scene_points : (m, 3) float
+    table_points : (t, 3) float
+        As for :func:`collide_object`.
+    protocol : Protocol
+        ``gripper`` and ``empty_threshold`` are read.
+
+    Returns
+    -------
+    collision, empty : (n,) bool
+    """
+    n = len(grasps)
+    collision = np.zeros(n, dtype=bool)
+    empty = np.full(n, protocol.empty_threshold > 0)
+    check = np.flatnonzero(reachable)
+    if check.size == 0:
+        return collision, empty
+    objects, slot = np.unique(object_index[check], return_inverse=True)
+    points = np.concatenate([scene_points, table_points])
+    crop = np.ones((objects.size, points.shape[0]), dtype=bool)
+    for axis in range(3):  # in_open_box of every object's box, (objects, points)
+        coordinate = points[None, :, axis]
+        crop &= (coordinate > low[objects, axis, None]) & (coordinate < high[objects, axis, None])
+    crop_size = crop.sum(axis=1)
+    exhaustive = np.bincount(slot, minlength=objects.size) * crop_size <= _EXHAUSTIVE_PAIRS
+    for position in np.flatnonzero(~exhaustive).tolist():
+        members = np.flatnonzero(object_index == objects[position])
+        collision[members], empty[members] = collide_object(
+            grasps[members], reachable[members], (low[objects[position]], high[objects[position]]),
+            scene_points, table_points, protocol,
+        )  # fmt: skip
+    groups = []
+    for position in np.flatnonzero(exhaustive & (crop_size > 0)).tolist():
+        groups.append((check[slot == position], np.flatnonzero(crop[position])))
+    if not groups:
+        return collision, empty
+    checker = PointCollisionChecker(
+        points, protocol.gripper, empty_threshold=protocol.empty_threshold, exhaustive=True
+    )
+    hit, inner = checker.count_groups(grasps, groups)
+    tested = np.concatenate([members for members, _ in groups])
+    collision[tested] = hit[tested]
+    empty[tested] = inner[tested] < protocol.empty_threshold
+    return collision, empty
+
+
 def judge_objects(
     grasps: Grasps6D,
     object_index: _IntArray,
@@ -293,8 +370,9 @@ def judge_objects(
 ) -> tuple[_BoolArray, _BoolArray, _FloatArray, _BoolArray]:
     """``collision_detection`` and ``get_grasp_score`` for a view's grasps, each on its assigned object.
 
-    The reach test (each grasp against its object's box) runs for all grasps at once, the crop and
-    collision test object by object (:func:`collide_object`, each on its own crop); then the
+    The reach test (each grasp against its object's box) runs for all grasps at once, the crops and
+    the collision test of all objects in one pass (:func:`collide_objects`, each grasp against its
+    own object's crop, the counts of :func:`collide_object`); then the
     grasps that are neither colliding nor empty go, all objects together, through the dex-net
     frames, one SDF contact search (:class:`~graspnet_planar.scoring.sdf.StackedSdfContactFinder`,
     the same bits as one search per object) and the friction grid. Every step is per grasp, with
@@ -339,11 +417,9 @@ def judge_objects(
     for i in objects:
         low[i], high[i] = boxes[i]
     reachable = _can_reach(grasps, gripper_reach(grasps, protocol.gripper), low[object_index], high[object_index])
-    for i in objects:
-        members = np.flatnonzero(object_index == i)
-        collision[members], empty[members] = collide_object(
-            grasps[members], reachable[members], boxes[i], scene_points, table_points, protocol
-        )
+    collision, empty = collide_objects(
+        grasps, object_index, reachable, low, high, scene_points, table_points, protocol
+    )
     tested = np.flatnonzero(reachable & ~collision & ~empty)
     if tested.size:
         centers, axes = dexnet_frame(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -372,6 +373,81 @@ class PointCollisionChecker:
         collided = np.asarray((hits_all & slab_all).any(axis=1), dtype=bool)
         return collided, (inside_all & slab_all).sum(axis=1).astype(np.int64)
 
+    def count_groups(
+        self, grasps: Grasps6D, groups: Sequence[tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]]
+    ) -> tuple[_BoolArray, npt.NDArray[np.int64]]:
+        """The exhaustive test for groups of grasps, each group against its own points: every
+        (grasp, point) pair of ``grasp_index × point_index`` of each group, counted once.
+
+        For the evaluator's objects (each grasp only with its own object's crop) in few passes:
+        per group, one (g, c) broadcast of the gripper-frame z (the pairs outside the slab
+        ``|z| < height/2`` lie in no region); then, for the slab pairs of all groups together (in
+        lists of at most :data:`_MAX_GROUPED_PAIRS`), x, y, the region test and the counts. Every
+        coordinate is the exhaustive path's expression, ``((p − t)₀ R₀ₐ + (p − t)₁ R₁ₐ) + (p − t)₂ R₂ₐ``
+        elementwise per pair, so every pair gets the verdict :meth:`check` gives it (the same
+        bits). Memory: the largest group's g × c pairs (≈ 40 bytes each), plus ≈ 40 bytes per
+        listed slab pair.
+
+        Parameters
+        ----------
+        grasps : Grasps6D
+            n grasps, scene frame.
+        groups : sequence of ((g,) int, (c,) int)
+            Positions in ``grasps`` and in :attr:`points`; a grasp in several groups counts the
+            pairs of each.
+
+        Returns
+        -------
+        collision : (n,) bool
+            Some point paired with the grasp lies in a finger or the palm (or the sweep).
+        inner : (n,) int64
+            Points paired with the grasp in the closing region (``empty``: ``inner < empty_threshold``).
+        """
+        grasps = _validated_grasps(grasps)
+        n = len(grasps)
+        collision = np.zeros(n, dtype=bool)
+        inner = np.zeros(n, dtype=np.int64)
+        half_height = self._gripper.finger_height / 2.0
+        rotation, translation = grasps.rotation, grasps.translation
+        px, py, pz = self._points_by_axis
+        listed: list[tuple[npt.NDArray[np.intp], _FloatArray, _FloatArray, _FloatArray]] = []
+        size = 0
+        for number, (grasp_index, point_index) in enumerate(groups):
+            if grasp_index.size and point_index.size:
+                # p − t and z for every pair of the group, as _check_exhaustive computes them
+                t = translation[grasp_index]
+                rx = px[point_index][None, :] - t[:, 0, None]
+                ry = py[point_index][None, :] - t[:, 1, None]
+                rz = pz[point_index][None, :] - t[:, 2, None]
+                col = rotation[grasp_index, :, 2]
+                z = (rx * col[:, 0, None] + ry * col[:, 1, None]) + rz * col[:, 2, None]
+                flat = np.flatnonzero((z > -half_height) & (z < half_height))
+                pair_grasp = grasp_index[flat // point_index.size]
+                listed.append((pair_grasp, rx.ravel()[flat], ry.ravel()[flat], rz.ravel()[flat]))
+                size += flat.size
+            if listed and (size > _MAX_GROUPED_PAIRS or number == len(groups) - 1):
+                hit, count = self._count_slab_pairs(grasps, *(np.concatenate(a) for a in zip(*listed, strict=True)))
+                collision |= hit
+                inner += count
+                listed, size = [], 0
+        return collision, inner
+
+    def _count_slab_pairs(
+        self, grasps: Grasps6D, grasp_index: npt.NDArray[np.intp], rx: _FloatArray, ry: _FloatArray, rz: _FloatArray
+    ) -> tuple[_BoolArray, npt.NDArray[np.int64]]:
+        """(n,) collision and closing-region counts of pairs already in the slab, given ``p − t``."""
+
+        def coordinate(axis: int) -> _FloatArray:
+            c0, c1, c2 = (grasps.rotation[:, row, axis][grasp_index] for row in range(3))
+            return (rx * c0 + ry * c1) + rz * c2  # as _check_exhaustive's sum
+
+        width = grasps.width[grasp_index]
+        inner_y = width / 2.0
+        outer_y = width / 2.0 + self._gripper.finger_thickness
+        hits, inside = self._regions(coordinate(0), coordinate(1), grasps.depth[grasp_index], inner_y, outer_y)
+        n = len(grasps)
+        return np.bincount(grasp_index[hits], minlength=n) > 0, np.bincount(grasp_index[inside], minlength=n)
+
     def _regions(
         self, x: _FloatArray, y: _FloatArray, d: _FloatArray, iy: _FloatArray, oy: _FloatArray
     ) -> tuple[_BoolArray, _BoolArray]:
@@ -430,3 +506,6 @@ class _GripperBoxes:
 _BLOCK_CELL = 0.01
 #: Largest (grasp, point) pair count a block tests densely (8 bytes each per working array).
 _MAX_PAIRS = 1 << 21
+#: Most slab pairs :meth:`PointCollisionChecker.count_groups` lists before it tests them (≈40
+#: bytes each; changes no result).
+_MAX_GROUPED_PAIRS = 1 << 18
