@@ -204,8 +204,12 @@ def test_count_groups_is_check_of_each_group(rng):
     from test_point_collision_blocks import face_points
 
     top_down = _several_objects_scene(rng)[0]
-    general = Grasps6D(rotation=random_rotations(rng, 12), translation=rng.uniform(-0.05, 0.05, (12, 3)),
-                       width=rng.choice([0.0, 0.04, 0.1], 12), depth=rng.choice([0.01, 0.02, 0.04], 12))  # fmt: skip
+    # general rotations, some rounded through float32 (on-face verdicts then hang on the rounding
+    # of each coordinate's sum: a sum in another order gives another verdict for some points)
+    rotation = random_rotations(rng, 80)
+    rotation[::2] = rotation[::2].astype(np.float32).astype(np.float64)
+    general = Grasps6D(rotation=rotation, translation=rng.uniform(-0.05, 0.05, (80, 3)),
+                       width=rng.choice([0.0, 0.04, 0.1], 80), depth=rng.choice([0.01, 0.02, 0.04], 80))  # fmt: skip
     grasps = Grasps6D.concatenate([top_down, general])
     for sweep in (False, True):
         points = np.concatenate([face_points(grasps, approach_sweep=sweep), rng.uniform(-0.06, 0.06, (500, 3))])
