@@ -84,8 +84,9 @@ def main() -> None:
     timed(view, "nearest_object", "  assignment to objects")
     timed(view, "transform_points", "  table transform")
     timed(view, "judge_objects", "  judge_objects (crops, collision, force closure)")
-    timed(evaluator, "collide_object", "    crops + collision, per object")
-    timed(PointCollisionChecker, "check", "      collision check")
+    timed(evaluator, "collide_objects", "    crops + collision, all objects in one pass")
+    timed(PointCollisionChecker, "count_groups", "      collision check (all objects)")
+    timed(evaluator, "collide_object", "      objects over the exhaustive budget, per object")
     timed(StackedSdfContactFinder, "find_contacts", "    SDF contact search (all objects at once)")
 
     best: dict[str, float] | None = None
