@@ -6,8 +6,8 @@ crop to the assigned object's box ± ``crop_margin`` and the point-model collisi
 (``collision_detection``), and dex-net's force closure on the object's SDF (``get_grasp_score``).
 :func:`judge_objects` runs the collision test of all objects of a view in one pass
 (:func:`collide_objects`) and then one SDF contact search for all objects' collision-free grasps
-(the same bits as object by object, fewer numpy calls). :func:`benchmark.evaluate.evaluate_view` calls these functions between its NMS / top-k steps and
-its precision; the label pipeline (``rescore.model = "benchmark"``) and ``graspnet-planar audit``
+(the same bits as object by object, fewer numpy calls). :func:`benchmark.evaluate.evaluate_view`
+calls these functions between its NMS / top-k steps and its precision; the label pipeline (``rescore.model = "benchmark"``) and ``graspnet-planar audit``
 call :meth:`EvaluatorScene.judge` on every label, with no NMS and no top-k. Every parameter comes
 from a :class:`~graspnet_planar.protocol.Protocol`; nothing here holds a number of its own.
 
@@ -296,7 +296,8 @@ def collide_objects(
 
     The crops of all objects are one (objects, points) comparison (``in_open_box``'s strict test
     on every axis); every object whose (reachable grasp, cropped point) pairs fit the exhaustive
-    budget (:data:`_EXHAUSTIVE_PAIRS`, as in :func:`collide_object`) becomes one group, its
+    budget (:data:`_EXHAUSTIVE_PAIRS`, as in :func:`collide_object`; objects with more than
+    :data:`_THIN_MAX_GRASPS` grasps are not even cropped here) becomes one group, its
     reachable grasps with exactly its own crop, and one
     :meth:`~graspnet_planar.scoring.collision.PointCollisionChecker.count_groups` tests them all
     (per group the z broadcast, then the region test of every group's slab pairs at once: the
@@ -329,20 +330,33 @@ def collide_objects(
     check = np.flatnonzero(reachable)
     if check.size == 0:
         return collision, empty
-    objects, slot = np.unique(object_index[check], return_inverse=True)
+    objects, slot, grasp_count = np.unique(object_index[check], return_inverse=True, return_counts=True)
+    # an object with many grasps (the label pipeline's hundreds) is over the budget for any crop
+    # but the smallest: it goes to collide_object without the batched crop (the same counts)
+
+    def alone(obj: int) -> None:
+        members = np.flatnonzero(object_index == obj)
+        collision[members], empty[members] = collide_object(
+            grasps[members], reachable[members], (low[obj], high[obj]), scene_points, table_points, protocol
+        )
+
+    for obj in objects[grasp_count > _THIN_MAX_GRASPS].tolist():
+        alone(obj)
+    few = grasp_count <= _THIN_MAX_GRASPS
+    if not few.all():
+        objects, grasp_count = objects[few], grasp_count[few]
+        check, slot = check[few[slot]], (np.cumsum(few) - 1)[slot[few[slot]]]
+    if check.size == 0:
+        return collision, empty
     points = np.concatenate([scene_points, table_points])
     crop = np.ones((objects.size, points.shape[0]), dtype=bool)
     for axis in range(3):  # in_open_box of every object's box, (objects, points)
         coordinate = points[None, :, axis]
         crop &= (coordinate > low[objects, axis, None]) & (coordinate < high[objects, axis, None])
     crop_size = crop.sum(axis=1)
-    exhaustive = np.bincount(slot, minlength=objects.size) * crop_size <= _EXHAUSTIVE_PAIRS
-    for position in np.flatnonzero(~exhaustive).tolist():
-        members = np.flatnonzero(object_index == objects[position])
-        collision[members], empty[members] = collide_object(
-            grasps[members], reachable[members], (low[objects[position]], high[objects[position]]),
-            scene_points, table_points, protocol,
-        )  # fmt: skip
+    exhaustive = grasp_count * crop_size <= _EXHAUSTIVE_PAIRS
+    for obj in objects[~exhaustive].tolist():
+        alone(obj)
     groups = []
     for position in np.flatnonzero(exhaustive & (crop_size > 0)).tolist():
         groups.append((check[slot == position], np.flatnonzero(crop[position])))

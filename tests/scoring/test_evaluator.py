@@ -198,6 +198,9 @@ def test_collide_objects_mixes_exhaustive_and_per_object_and_chunks(rng, monkeyp
     monkeypatch.setattr(evaluator, "_EXHAUSTIVE_PAIRS", int(np.median(sizes)))
     monkeypatch.setattr(points_module, "_MAX_GROUPED_PAIRS", 50)
     _assert_collide_objects_is_per_object(grasps, object_index, reachable, low, high, scene, table)
+    # objects with more grasps than _THIN_MAX_GRASPS go to collide_object uncropped
+    monkeypatch.setattr(evaluator, "_THIN_MAX_GRASPS", int(np.median(np.bincount(object_index))))
+    _assert_collide_objects_is_per_object(grasps, object_index, reachable, low, high, scene, table)
 
 
 def test_count_groups_is_check_of_each_group(rng):
