@@ -9,7 +9,8 @@ crop to the assigned object's box ± ``crop_margin`` and the point-model collisi
 (the same bits as object by object, fewer numpy calls). :func:`benchmark.evaluate.evaluate_view`
 calls these functions between its NMS / top-k steps and its precision; the label pipeline
 (``rescore.model = "benchmark"``) and ``graspnet-planar audit`` call :meth:`EvaluatorScene.judge`
-on every label, with no NMS and no top-k. Every parameter comes from a :class:`~graspnet_planar.protocol.Protocol`; nothing here holds a number of its own.
+on every label, with no NMS and no top-k. Every parameter comes from a
+:class:`~graspnet_planar.protocol.Protocol`; nothing here holds a number of its own.
 
 The module docstring of :mod:`benchmark.evaluate` says, step by step, why each odd line exists
 (float32 poses, graspnetAPI's transform expression, the strict crop).
