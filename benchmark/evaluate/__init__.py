@@ -79,7 +79,10 @@ Ground truth (``eval_scene`` set-up; ``get_scene_models``, ``get_model_poses``).
     graspnetAPI's mask is ``collision | empty``. The ``height`` column is ignored (fixed 0.02).
     We also drop the points no gripper of the object can reach (outside the cube of the
     grippers' reach), which changes no count, and decide grasps that cannot reach the crop box at
-    all without testing: no collision, nothing between the fingers.
+    all without testing: no collision, nothing between the fingers. The objects of a view with
+    few grasps are tested in one pass (``collide_objects``: one crop comparison for all boxes,
+    each grasp paired with its own object's crop only, the same per-pair arithmetic, so the same
+    counts as object by object).
 7. Force closure (``collision_detection(return_dexgrasps=True)``, ``get_grasp_score``).
     Only for grasps that neither collide nor are empty (others score −1). The dex-net grasp is
     built per grasp with graspnetAPI's numpy calls: fingertip centre ``R·[depth, 0, 0]ᵀ + t``

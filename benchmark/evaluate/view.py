@@ -191,8 +191,8 @@ def evaluate_view(
     min_score = pooled_scores[cut_rank[min(protocol.top_k - 1, len(cut_rank) - 1)]]
     selected = [members[score[members] >= min_score] for members in per_object]
 
-    # 6. collision per object on the cropped scene points; 7. force closure, one SDF contact search
-    # for all objects (the evaluator's judgement, graspnet_planar.scoring.evaluator: the one copy
+    # 6. collision, each grasp on its object's cropped scene points, all objects in one pass;
+    # 7. force closure, one SDF contact search for all objects (the evaluator's judgement, graspnet_planar.scoring.evaluator: the one copy
     # the label pipeline also calls)
     # the table is moved whole (BLAS rounds a column differently with another matrix width),
     # then thinned to the union of the crop boxes before the per-object crops
