@@ -192,8 +192,8 @@ def evaluate_view(
     selected = [members[score[members] >= min_score] for members in per_object]
 
     # 6. collision, each grasp on its object's cropped scene points, all objects in one pass;
-    # 7. force closure, one SDF contact search for all objects (the evaluator's judgement, graspnet_planar.scoring.evaluator: the one copy
-    # the label pipeline also calls)
+    # 7. force closure, one SDF contact search for all objects (the evaluator's judgement,
+    # graspnet_planar.scoring.evaluator: the one copy the label pipeline also calls)
     # the table is moved whole (BLAS rounds a column differently with another matrix width),
     # then thinned to the union of the crop boxes before the per-object crops
     table = transform_points(gt.table_points, gt.table_poses[view])
