@@ -363,6 +363,9 @@ def collide_objects(
         groups.append((check[slot == position], np.flatnonzero(crop[position])))
     if not groups:
         return collision, empty
+    finite = np.isfinite(points).all(axis=1)
+    if not finite.all():  # in no crop (every comparison with NaN or ±inf fails one side), never paired
+        points = np.where(finite[:, None], points, 0.0)
     checker = PointCollisionChecker(
         points, protocol.gripper, empty_threshold=protocol.empty_threshold, exhaustive=True
     )

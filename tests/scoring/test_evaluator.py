@@ -174,6 +174,8 @@ def test_collide_objects_is_collide_object_per_object(rng):
         if trial == 2:  # grasps that do not reach (and one object none of whose grasps does)
             reachable &= rng.random(len(grasps)) < 0.7
             reachable[object_index == 2] = False
+        if trial == 3:  # non-finite points lie in no crop (collide_object never sees them)
+            scene = np.concatenate([scene, [[np.nan, 0.0, 0.55], [np.inf, 0.0, 0.55], [0.0, -np.inf, 0.55]]])
         outcomes = _assert_collide_objects_is_per_object(grasps, object_index, reachable, low, high, scene, table)
         seen.append(np.stack([outcomes[2][0], ~outcomes[2][0] & outcomes[2][1], ~outcomes[2][0] & ~outcomes[2][1]]))
     # threshold 10: every outcome occurs (collision; free and empty; free and not empty)
