@@ -382,7 +382,10 @@ def reading(rows: list[dict[str, Any]]) -> list[str]:
             holds = mean(a["AP"]) > mean(b["AP"])
             apart = min(a["AP"]) > max(b["AP"]) if holds else max(a["AP"]) < min(b["AP"])
             seeded = len(a["AP"]) > 1 and len(b["AP"]) > 1
-            spread = ", every seed agrees" if apart and seeded else ", within the seeds' spread"
+            if not seeded:
+                spread = ", on one seed (no spread to judge it by)"
+            else:
+                spread = ", every seed agrees" if apart else ", within the seeds' spread"
             verdict = ("holds" if holds else "reversed") + spread
             pairs.append(f"{a['row']} {mean(a['AP']):.2f} vs {b['row']} {mean(b['AP']):.2f}: {verdict}")
         lines.append(f"- **{title}** — " + "; ".join(pairs) + ".")
