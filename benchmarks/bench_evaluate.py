@@ -219,13 +219,13 @@ def whole_process(args: argparse.Namespace) -> None:
         base_envs[name] = ({**os.environ, "PYTHONPATH": os.pathsep.join([str(path), os.environ.get("PYTHONPATH", "")])},
                            str(work / f"cache_base_{k}"))  # fmt: skip
         _timed([*ours_cmd, "--cache-dir", base_envs[name][1]], base_envs[name][0], path)  # fills its cache, untimed
+    floor_cmd = [str(floor_pred) if part == str(pred) else part for part in ours_cmd]
+    floor_cmd[floor_cmd.index("--json") + 1] = str(work / "floor.json")
     for i in range(args.repeats):
         times["graspnetAPI"].append(_timed(theirs_cmd))
         cache = work / f"cache_{i}"
         times["ours, cold SDF cache"].append(_timed([*ours_cmd, "--cache-dir", str(cache)], env, REPO))
         times["ours, warm SDF cache"].append(_timed([*ours_cmd, "--cache-dir", str(cache)], env, REPO))
-        floor_cmd = [str(floor_pred) if part == str(pred) else part for part in ours_cmd]
-        floor_cmd[floor_cmd.index("--json") + 1] = str(work / "floor.json")
         times[FLOOR].append(_timed([*floor_cmd, "--cache-dir", str(cache)], env, REPO))
         for name, (other, base_cache) in base_envs.items():  # another checkout of this repository
             times[name].append(_timed([*ours_cmd, "--cache-dir", base_cache], other, baselines[name]))

@@ -424,11 +424,9 @@ def judge_objects(
         The gripper may touch its object's crop box (False: nothing between the fingers).
     """
     n = len(grasps)
-    collision = np.zeros(n, dtype=bool)
-    empty = np.full(n, protocol.empty_threshold > 0)
     friction = np.full(n, -1.0)
     if n == 0:
-        return collision, empty, friction, np.zeros(0, dtype=bool)
+        return np.zeros(0, dtype=bool), np.full(0, protocol.empty_threshold > 0), friction, np.zeros(0, dtype=bool)
     objects = np.unique(object_index).tolist()
     low = np.zeros((objects[-1] + 1, 3))
     high = np.zeros((objects[-1] + 1, 3))
