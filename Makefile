@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 EXTRAS := scoring,synth,shards,dask,server,zoo,dev
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint typecheck system-deps test-deps oracle clean
+.PHONY: demo test lint typecheck system-deps test-deps oracle clean _space_venv
 
 # graspnetAPI 1.2.11, the reference tool the parity tests compare against, in its own venv
 # (never in .venv: it needs pins the product must not carry). ~50 s and 1.3 GB on 2 cores.
@@ -61,7 +61,18 @@ test-deps:
 	  fi; \
 	fi
 
+# A fresh .venv is about 6.6 GB (torch 2.14.1 is a CUDA build); a full disk otherwise fails deep
+# inside pip ("[Errno 28] No space left on device"), so say how much is missing before starting.
+# $(1): folder, $(2): GiB it needs, $(3): what for.
+define need_space
+	@avail=$$(df -Pk "$(1)" | awk 'NR==2 {print $$4}'); \
+	if [ -n "$$avail" ] && [ "$$avail" -lt $$(( $(2) * 1048576 )) ]; then \
+	  echo "not enough disk for $(3): $(1) has $$(( avail / 1048576 )) GiB free, it needs about $(2) GiB" >&2; exit 1; \
+	fi
+endef
+
 $(STAMP): pyproject.toml
+	@if ! $(BIN)/python -c 'import torch' >/dev/null 2>&1; then $(MAKE) -s _space_venv; fi
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[$(EXTRAS)]'
@@ -72,8 +83,13 @@ oracle: system-deps $(ORACLE_STAMP)
 # rm first so that changed pins really reinstall (build.sh returns early on a venv that passes its check)
 $(ORACLE_STAMP): oracle/requirements.txt oracle/build.sh
 	rm -rf $(ORACLE_VENV)
+	$(call need_space,.,2,the graspnetAPI venv $(ORACLE_VENV))
 	PYTHON=$(PYTHON) bash oracle/build.sh $(ORACLE_VENV)
 	touch $@
 
 clean:
 	rm -rf $(VENV) $(ORACLE_VENV) build *.egg-info .pytest_cache
+
+_space_venv:
+	$(call need_space,.,8,$(VENV))
+	$(call need_space,$${TMPDIR:-/tmp},1,pip's temporary files)
