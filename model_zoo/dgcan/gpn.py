@@ -29,18 +29,30 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torchvision.ops import box_iou, nms
+from torchvision.ops import nms
 
 from graspnet_planar.errors import ConfigError
 from model_zoo.dgcan.anchors import decode_boxes, encode_boxes, grid_anchors, inside_image
 
-__all__ = ["REG_NORMALIZERS", "Assignment", "GPNHead", "GraspProposalNetwork", "assign", "sample"]
+__all__ = [
+    "REG_NORMALIZERS",
+    "Assignment",
+    "GPNHead",
+    "GraspProposalNetwork",
+    "assign",
+    "overlapping_pairs",
+    "pair_iou",
+    "sample",
+]
 
 #: What the regression losses are divided by: the positives (the paper) or all samples (the code).
 REG_NORMALIZERS = ("positives", "samples")
 
-#: Largest IoU matrix (elements) computed at once; larger problems are cut into chunks of boxes.
+#: Most candidate pairs tested at once by :func:`overlapping_pairs`; more are cut into chunks of boxes.
 _CHUNK_ELEMENTS = 1 << 22
+
+#: Ground truths per width group of :func:`overlapping_pairs` (fewer than four groups' worth: one sweep).
+_WIDTH_GROUP = 64
 
 
 @dataclass(frozen=True)
@@ -62,14 +74,89 @@ class Assignment:
     max_iou: torch.Tensor
 
 
-def _best(iou: torch.Tensor, candidate: torch.Tensor, scores: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per row: whether any candidate exists and the candidate of highest score, then highest IoU."""
-    neg_inf = torch.finfo(iou.dtype).min
-    cand_scores = torch.where(candidate, scores.unsqueeze(0), neg_inf)
-    best_score = cand_scores.max(dim=1).values
-    tie = candidate & (scores.unsqueeze(0) == best_score.unsqueeze(1))
-    index = torch.where(tie, iou, -1.0).argmax(dim=1)
-    return candidate.any(dim=1), index
+def overlapping_pairs(boxes: torch.Tensor, gt_boxes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Every ``(box, ground truth)`` pair whose rectangles overlap with positive area.
+
+    A sweep on ``x``: with the ground truths sorted by ``u1``, those that can reach a box lie in one
+    run of that order (``u1`` between the box's ``u1`` less the widest ground truth and its ``u2``);
+    only those candidates are tested on both axes. Pairs that do not overlap have IoU 0, so the
+    assignment needs no others.
+
+    Parameters
+    ----------
+    boxes : (N, 4) tensor
+    gt_boxes : (G, 4) tensor
+        Both ``(u1, v1, u2, v2)`` with ``u2 ≥ u1`` and ``v2 ≥ v1``.
+
+    Returns
+    -------
+    (P,) and (P,) int64 tensors
+        Box and ground-truth index of each overlapping pair (in no particular order).
+    """
+    g = gt_boxes.shape[0]
+    if g < 4 * _WIDTH_GROUP:
+        return _sweep(boxes, gt_boxes)
+    # ground truths in groups of similar width: each group's run is bounded by its own widest
+    box_parts, gt_parts = [], []
+    for group in torch.tensor_split(torch.argsort(gt_boxes[:, 2] - gt_boxes[:, 0]), 4):
+        ia, ib = _sweep(boxes, gt_boxes.index_select(0, group))
+        box_parts.append(ia)
+        gt_parts.append(group.index_select(0, ib))
+    return torch.cat(box_parts), torch.cat(gt_parts)
+
+
+def _sweep(boxes: torch.Tensor, gt_boxes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`overlapping_pairs` with one sweep over all of ``gt_boxes``."""
+    device = boxes.device
+    order = torch.argsort(gt_boxes[:, 0], stable=True)
+    starts = gt_boxes[order, 0].contiguous()
+    widest = (gt_boxes[:, 2] - gt_boxes[:, 0]).max()
+    # a margin for the rounding of u2 - u1: the run may be too long, never too short
+    margin = widest * 1e-5 + 1e-3 * (1.0 + starts.abs().max())
+    lo = torch.searchsorted(starts, (boxes[:, 0] - widest - margin).contiguous())
+    hi = torch.searchsorted(starts, boxes[:, 2].contiguous())
+    counts = (hi - lo).clamp(min=0)
+    bx1, by1, bx2, by2 = (c.contiguous() for c in boxes.unbind(1))
+    gx1, gy1, gx2, gy2 = (c.contiguous() for c in gt_boxes.unbind(1))
+    box_parts, gt_parts = [], []
+    ends = torch.cumsum(counts, 0)
+    first = 0
+    while first < boxes.shape[0]:
+        # boxes [first, last) give at most _CHUNK_ELEMENTS candidate pairs (at least one box)
+        base = int(ends[first - 1]) if first else 0
+        last = int(torch.searchsorted(ends, torch.tensor(base + _CHUNK_ELEMENTS, device=device), right=True))
+        last = max(last, first + 1)
+        c = counts[first:last]
+        ia = torch.repeat_interleave(torch.arange(first, last, device=device), c)
+        offset = torch.arange(ia.numel(), device=device) - torch.repeat_interleave(torch.cumsum(c, 0) - c, c)
+        ib = order.index_select(0, lo.index_select(0, ia) + offset)
+        # 1-D gathers (index_select) of single columns: several times faster than row indexing
+        keep = bx1.index_select(0, ia) < gx2.index_select(0, ib)
+        keep &= gx1.index_select(0, ib) < bx2.index_select(0, ia)
+        keep &= by1.index_select(0, ia) < gy2.index_select(0, ib)
+        keep &= gy1.index_select(0, ib) < by2.index_select(0, ia)
+        kept = torch.nonzero(keep).flatten()
+        box_parts.append(ia.index_select(0, kept))
+        gt_parts.append(ib.index_select(0, kept))
+        first = last
+    if not box_parts:
+        empty = torch.zeros(0, dtype=torch.int64, device=device)
+        return empty, empty
+    return torch.cat(box_parts), torch.cat(gt_parts)
+
+
+def pair_iou(boxes: torch.Tensor, gt_boxes: torch.Tensor, ia: torch.Tensor, ib: torch.Tensor) -> torch.Tensor:
+    """IoU of the pairs ``(boxes[ia], gt_boxes[ib])``, float32: the same operations in the same order
+    as torchvision's ``box_iou``, so each value equals its entry of the dense matrix bit for bit."""
+    area1 = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
+    area2 = (gt_boxes[:, 2] - gt_boxes[:, 0]) * (gt_boxes[:, 3] - gt_boxes[:, 1])
+    b1 = [c.contiguous().index_select(0, ia) for c in boxes.unbind(1)]
+    b2 = [c.contiguous().index_select(0, ib) for c in gt_boxes.unbind(1)]
+    w = (torch.min(b1[2], b2[2]) - torch.max(b1[0], b2[0])).clamp(min=0)
+    h = (torch.min(b1[3], b2[3]) - torch.max(b1[1], b2[1])).clamp(min=0)
+    inter = w * h
+    union = area1.index_select(0, ia) + area2.index_select(0, ib) - inter
+    return (inter / union).to(torch.float32)
 
 
 def assign(
@@ -84,6 +171,12 @@ def assign(
     score_aware: bool = True,
 ) -> Assignment:
     """Score-aware assignment of ground truths to boxes (see the module docstring).
+
+    Only overlapping pairs are scored (:func:`overlapping_pairs`): every rule here needs an IoU
+    over 0 (a positive, a low-quality claim) or a box's best IoU, which is 0 without overlap. The
+    result equals the dense ``N × G`` IoU matrix's (``tests/zoo/test_dgcan_gpn.py`` compares them);
+    on a training view of the cpu-v1 benchmark (~2,000 anchors, ~3,700 labels) it is several times
+    faster (``benchmarks/bench_zoo_train.py``).
 
     Parameters
     ----------
@@ -111,10 +204,9 @@ def assign(
     n, g = boxes.shape[0], gt_boxes.shape[0]
     device = boxes.device
     label = torch.full((n,), -1, dtype=torch.int64, device=device)
-    matched = torch.full((n,), -1, dtype=torch.int64, device=device)
     if g == 0 or n == 0:
         label[:] = 0
-        return Assignment(label, matched, boxes.new_zeros(n))
+        return Assignment(label, torch.full((n,), -1, dtype=torch.int64, device=device), boxes.new_zeros(n))
     if score_aware:
         if gt_scores is None or gt_scores.shape != (g,):
             raise ConfigError(f"score-aware assignment needs one score per ground truth ({g})")
@@ -122,23 +214,27 @@ def assign(
     else:
         scores = torch.zeros(g, dtype=torch.float32, device=device)
     boxes, gt_boxes = boxes.detach(), gt_boxes.detach()
-    step = max(1, _CHUNK_ELEMENTS // g)
-    max_iou = boxes.new_zeros(n, dtype=torch.float32)
-    has = torch.zeros(n, dtype=torch.bool, device=device)
-    gt_max = torch.zeros(g, dtype=torch.float32, device=device)
-    for s in range(0, n, step):
-        iou = box_iou(boxes[s : s + step], gt_boxes).to(torch.float32)
-        max_iou[s : s + step] = iou.max(dim=1).values
-        if low_quality:
-            gt_max = torch.maximum(gt_max, iou.max(dim=0).values)
-        else:
-            has[s : s + step], matched[s : s + step] = _best(iou, iou > pos_iou, scores)
+    ia, ib = overlapping_pairs(boxes, gt_boxes)
+    iou = pair_iou(boxes, gt_boxes, ia, ib)
+    max_iou = torch.zeros(n, dtype=torch.float32, device=device).scatter_reduce_(0, ia, iou, "amax")
+    candidate = iou > pos_iou
     if low_quality:
+        gt_max = torch.zeros(g, dtype=torch.float32, device=device).scatter_reduce_(0, ib, iou, "amax")
         claims = (gt_max >= min_pos_iou) & (gt_max > 0)
-        for s in range(0, n, step):
-            iou = box_iou(boxes[s : s + step], gt_boxes).to(torch.float32)
-            candidate = (iou > pos_iou) | ((iou == gt_max.unsqueeze(0)) & claims.unsqueeze(0))
-            has[s : s + step], matched[s : s + step] = _best(iou, candidate, scores)
+        candidate |= (iou == gt_max.index_select(0, ib)) & claims.index_select(0, ib)
+    pick = torch.nonzero(candidate).flatten()
+    ca, cb, ciou = ia.index_select(0, pick), ib.index_select(0, pick), iou.index_select(0, pick)
+    has = torch.zeros(n, dtype=torch.bool, device=device)
+    has[ca] = True
+    # per box: the candidates of the highest score, of those the highest IoU, of those the first
+    cscore = scores.index_select(0, cb)
+    best_score = torch.full((n,), -torch.inf, device=device).scatter_reduce_(0, ca, cscore, "amax")
+    pick = torch.nonzero(cscore == best_score.index_select(0, ca)).flatten()
+    ta, tb, tiou = ca.index_select(0, pick), cb.index_select(0, pick), ciou.index_select(0, pick)
+    best_iou = torch.full((n,), -1.0, device=device).scatter_reduce_(0, ta, tiou, "amax")
+    pick = torch.nonzero(tiou == best_iou.index_select(0, ta)).flatten()
+    matched = torch.full((n,), g, dtype=torch.int64, device=device)
+    matched.scatter_reduce_(0, ta.index_select(0, pick), tb.index_select(0, pick), "amin")
     label[max_iou < neg_iou] = 0
     label[has] = 1
     matched[~has] = -1

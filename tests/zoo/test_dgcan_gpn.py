@@ -6,9 +6,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from torchvision.ops import box_iou  # noqa: E402
+
 from graspnet_planar.errors import ConfigError  # noqa: E402
 from model_zoo.dgcan import gpn as gpn_module  # noqa: E402
-from model_zoo.dgcan.gpn import GraspProposalNetwork, assign, sample  # noqa: E402
+from model_zoo.dgcan.gpn import GraspProposalNetwork, assign, overlapping_pairs, sample  # noqa: E402
 
 B = torch.tensor
 
@@ -89,6 +91,85 @@ def test_chunked_assignment_equals_one_piece(monkeypatch):
     assert torch.equal(whole.label, pieces.label)
     assert torch.equal(whole.matched, pieces.matched)
     assert whole.label.eq(1).sum() > 10
+
+
+def dense_assign(boxes, gt, scores, *, pos_iou, neg_iou, min_pos_iou=0.0, low_quality=False):
+    """The rule on the whole N x G IoU matrix, one box at a time: the reference for :func:`assign`."""
+    iou = box_iou(boxes, gt).to(torch.float32)
+    max_iou = iou.max(dim=1).values
+    gt_max = iou.max(dim=0).values
+    label, matched = [], []
+    for i in range(len(boxes)):
+        cand = [j for j in range(len(gt)) if iou[i, j] > pos_iou
+                or (low_quality and gt_max[j] > 0 and gt_max[j] >= min_pos_iou and iou[i, j] == gt_max[j])]
+        if cand:
+            top = max(scores[j] for j in cand)
+            ties = [j for j in cand if scores[j] == top]
+            best = max(iou[i, j] for j in ties)
+            label.append(1)
+            matched.append(min(j for j in ties if iou[i, j] == best))
+        else:
+            label.append(0 if max_iou[i] < neg_iou else -1)
+            matched.append(-1)
+    return label, matched, max_iou
+
+
+def random_boxes(n, g, *, size, grid):
+    """Boxes with integer corners on a small grid (many equal IoUs and scores), some of zero width."""
+    xy = torch.randint(0, grid, (n, 2), generator=g).float()
+    wh = torch.randint(0, size, (n, 2), generator=g).float()
+    wh[:, 1] = wh[:, 1].clamp(min=1)  # positive area for some, zero width for others
+    return torch.cat([xy, xy + wh], dim=1)
+
+
+@pytest.mark.parametrize("low_quality", [False, True])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_assignment_on_overlapping_pairs_equals_the_dense_rule(low_quality, seed):
+    g = torch.Generator().manual_seed(seed)
+    anchors = random_boxes(120, g, size=8, grid=16)
+    anchors[:, 2:] += 1  # anchors have positive area
+    gt = random_boxes(60, g, size=8, grid=16)
+    scores = torch.randint(1, 4, (60,), generator=g).float() / 4
+    label, matched, max_iou = dense_assign(anchors, gt, scores, pos_iou=0.5, neg_iou=0.3, min_pos_iou=0.2,
+                                           low_quality=low_quality)  # fmt: skip
+    a = assign(anchors, gt, scores, pos_iou=0.5, neg_iou=0.3, min_pos_iou=0.2, low_quality=low_quality)
+    assert a.label.tolist() == label
+    assert a.matched.tolist() == matched
+    assert torch.equal(a.max_iou, max_iou)
+    assert 10 < sum(v == 1 for v in label) < 110 and -1 in label and 0 in label, label
+
+
+def test_overlapping_pairs_are_exactly_the_pairs_of_positive_intersection():
+    g = torch.Generator().manual_seed(5)
+    xy = torch.rand(500, 2, generator=g) * 300
+    boxes_ = torch.cat([xy, xy + torch.rand(500, 2, generator=g) * 40], dim=1)
+    xy = torch.rand(700, 2, generator=g) * 300
+    gt = torch.cat([xy, xy + torch.rand(700, 2, generator=g) * 80], dim=1)
+    ia, ib = overlapping_pairs(boxes_, gt)
+    dense = torch.nonzero(box_iou(boxes_, gt) > 0)
+    got = sorted(zip(ia.tolist(), ib.tolist(), strict=True))
+    assert got == sorted(map(tuple, dense.tolist()))
+    assert len(got) > 1000
+
+
+def test_assignment_of_a_training_sized_view_equals_the_dense_matrix():
+    g = torch.Generator().manual_seed(11)
+    xy = torch.rand(2000, 2, generator=g) * torch.tensor([320.0, 180.0])
+    anchors = torch.cat([xy, xy + 8 + torch.rand(2000, 2, generator=g) * 56], dim=1)
+    xy = torch.rand(3000, 2, generator=g) * torch.tensor([320.0, 180.0])
+    gt = torch.cat([xy, xy + 4 + torch.rand(3000, 2, generator=g) * 40], dim=1)
+    scores = torch.randint(1, 11, (3000,), generator=g).float() / 10
+    iou = box_iou(anchors, gt)
+    for low_quality in (False, True):
+        a = assign(anchors, gt, scores, pos_iou=0.5, neg_iou=0.3, min_pos_iou=0.2, low_quality=low_quality)
+        assert torch.equal(a.max_iou, iou.max(dim=1).values)
+        pos = torch.nonzero(a.label == 1).flatten()
+        assert pos.numel() > 100
+        # each positive took a ground truth over the threshold (or a claim) of the highest score
+        if not low_quality:
+            over = iou[pos] > 0.5
+            best = torch.where(over, scores, -1.0).max(dim=1).values
+            assert torch.equal(scores[a.matched[pos]], best)
 
 
 def test_no_ground_truth_makes_every_box_negative():
