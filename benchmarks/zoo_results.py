@@ -5,9 +5,15 @@ One resumable command. It synthesizes the benchmark's GraspNet tree and builds i
 when they exist), scores the labels themselves (the upper bound), then for every row and seed trains
 the row's recipe (``OUT/runs/<recipe>/seed<k>``; an interrupted run resumes from its newest
 checkpoint), predicts the test scenes, scores them with ``graspnet-planar-v1`` and stores the unit's
-result in ``OUT/results/<row>/seed<k>.json`` (a stored unit is not run again). Each row is also scored
+result in ``UNITS/<row>/seed<k>.json`` (a stored unit is not run again). Each row is also scored
 untrained (its recipe's initial weights, seed 0), so a row that learned nothing shows it. DGCAN-CD is
-``cpu_dgcan``'s weights predicted with the collision filter: no training of its own.
+``cpu_dgcan``'s weights predicted with the collision filter: no training of its own; it runs right
+after each seed of DGCAN, while the weights are there.
+
+``UNITS`` defaults to ``DOCS/results/units``: the units are small JSON files kept in the repository
+beside the report, so the benchmark goes on across machines and sittings (the data is regenerated
+bit for bit from the benchmark's commands; ``UNITS/dataset.json`` holds its label counts, and a
+run on data with other counts is refused).
 
 With ``--max-minutes`` it stops after the unit that crossed the budget, so the benchmark runs in
 parts; run the same command again to go on. ``--report`` (also done at the end of every run) writes
@@ -16,7 +22,7 @@ parts; run the same command again to go on. ``--report`` (also done at the end o
 
     .venv/bin/python benchmarks/zoo_results.py [--out runs/cpu-benchmark] [--benchmark cpu-v1]
         [--rows dgcan ggcnn2 ...] [--seeds 0 1] [--max-minutes 90] [--report] [--docs docs]
-        [--set train.max_iters=500 ...] [--jobs 2]
+        [--set train.max_iters=500 ...] [--jobs 2] [--units DOCS/results/units]
 
 ``--root``/``--shards`` score an existing tree instead of the named benchmark's (``--train-scenes``,
 ``--test-scenes`` then say which scenes are which).
@@ -43,6 +49,9 @@ from machine_info import machine
 
 #: In a unit's run folder: the recipe hash trained there (a changed recipe trains afresh).
 UNIT_NAME = "unit.json"
+
+#: In UNITS: which unit's predictions docs/results/predictions.png shows.
+PICTURE_NAME = "picture.json"
 
 #: The paper's AP (percent) per row and camera: (seen, similar, novel). Table II gives RealSense and
 #: Kinect; the ablation tables IV and V give RealSense only.
@@ -197,10 +206,11 @@ def score(root: Path, pred: Path, camera: str, scenes: list[int], jobs: int) -> 
     return {"AP": 100 * res["AP"], "AP0.8": 100 * res["AP0.8"], "AP0.4": 100 * res["AP0.4"], "views": res["views"]}
 
 
-def label_bound(out: Path, root: Path, shards: Path, camera: str, test: list[int], jobs: int) -> dict[str, Any]:
+def label_bound(out: Path, units: Path, root: Path, shards: Path, camera: str, test: list[int],
+                jobs: int) -> dict[str, Any]:  # fmt: skip
     from benchmark.label_submission import write_label_submission
 
-    path = out / "results" / "labels.json"
+    path = units / "labels.json"
     if path.is_file():
         return dict(read_json(path))
     pred = write_label_submission(shards, out / "predictions" / "labels", camera=camera, scenes=test, overwrite=True)
@@ -326,7 +336,7 @@ def run_untrained(row: Row, ctx: dict[str, Any]) -> dict[str, Any]:
 
 
 def collect(
-    out: Path, rows: list[Row], seeds: list[int], hashes: dict[tuple[str, int | None], str]
+    store: Path, rows: list[Row], seeds: list[int], hashes: dict[tuple[str, int | None], str]
 ) -> list[dict[str, Any]]:
     """Stored units of ``rows`` whose recipe hash is ``hashes[(row, seed)]`` (others are not this
     recipe's: left out, with a line saying so)."""
@@ -342,8 +352,8 @@ def collect(
 
     collected = []
     for row in rows:
-        units = [read_json(p) for s in seeds if current(p := out / "results" / row.key / f"seed{s}.json", (row.key, s))]
-        untrained = out / "results" / row.key / "untrained.json"
+        units = [read_json(p) for s in seeds if current(p := store / row.key / f"seed{s}.json", (row.key, s))]
+        untrained = store / row.key / "untrained.json"
         untrained_ok = current(untrained, (row.key, None))
         paper = PAPER_AP.get(row.paper, {}).get("realsense")
         collected.append({
@@ -435,9 +445,9 @@ def plot_curves(path: Path, title: str, curves: dict[str, list[list[float]]]) ->
     image.save(path)
 
 
-def write_report(out: Path, docs: Path, meta: dict[str, Any], rows: list[Row], seeds: list[int],
-                 hashes: dict[tuple[str, int | None], str]) -> dict[str, Any]:
-    collected = collect(out, rows, seeds, hashes)
+def write_report(out: Path, store: Path, docs: Path, meta: dict[str, Any], rows: list[Row], seeds: list[int],
+                 hashes: dict[tuple[str, int | None], str]) -> dict[str, Any]:  # fmt: skip
+    collected = collect(store, rows, seeds, hashes)
     data = {
         "benchmark": meta["benchmark"],
         "label_upper_bound": meta["label_upper_bound"],
@@ -447,29 +457,34 @@ def write_report(out: Path, docs: Path, meta: dict[str, Any], rows: list[Row], s
     }
     results = docs / "results"
     write_json(results / "cpu-benchmark.json", data)
+    reported = {(r["key"], s) for r in collected for s in r["seeds"]}
     for row in rows:
         if row.cd_of:
             continue
-        curves = {}
-        for s in seeds:
-            unit = out / "results" / row.key / f"seed{s}.json"
-            if unit.is_file():
-                curves[f"seed {s}"] = read_json(unit)["loss_curve"]
+        curves = {f"seed {s}": read_json(store / row.key / f"seed{s}.json")["loss_curve"]
+                  for s in seeds if (row.key, s) in reported}  # fmt: skip
         if curves:
             plot_curves(results / f"loss-{row.key}.png", f"{row.label} ({row.recipe}): training loss", curves)
     picture = None
     for key in ("dgcan", *[r.key for r in rows]):
-        if (out / "results" / key / f"seed{seeds[0]}.json").is_file():
+        if (key, seeds[0]) not in reported:
+            continue
+        pred = out / "predictions" / key / f"seed{seeds[0]}"
+        shown_unit = {"key": key, "seed": seeds[0], "recipe_hash": hashes[(key, seeds[0])]}
+        if pred.is_dir():
             from graspnet_planar.shards import ShardReader, shard_name
             from model_zoo.demo import draw_predictions_beside_labels
 
             camera, scene = meta["bench"].camera, meta["test_scenes"][0]
             with ShardReader(meta["shards"] / shard_name(scene, camera)) as reader:
                 view = next(iter(reader)).view
-            pred = out / "predictions" / key / f"seed{seeds[0]}"
             image = draw_predictions_beside_labels(pred, meta["shards"], scene, camera, view)
             image.save(results / "predictions.png")  # type: ignore[attr-defined]
-            picture = (key, scene, view)
+            write_json(store / PICTURE_NAME, {**shown_unit, "scene": scene, "view": view})
+        # this machine lacks the unit's predictions (made elsewhere): keep its picture, if it is this unit's
+        drawn = read_json(store / PICTURE_NAME) if (store / PICTURE_NAME).is_file() else {}
+        if (results / "predictions.png").is_file() and {k: drawn.get(k) for k in shown_unit} == shown_unit:
+            picture = (key, int(drawn["scene"]), int(drawn["view"]))
             break
     (docs / "results.md").write_text(render_markdown(data, meta, picture, seeds), encoding="utf-8")
     return data
@@ -506,7 +521,9 @@ def render_markdown(data: dict[str, Any], meta: dict[str, Any], picture: tuple[s
         f"--seeds {' '.join(map(str, seeds))}" + "".join(f" --set {o}" for o in meta["overrides"]),
         "```",
         "",
-        "which runs (when its data is missing):",
+        "It skips the units already stored in `docs/results/units` (the results of earlier sittings, "
+        "kept in git); `--units` with an empty folder measures every unit afresh. It runs (when its "
+        "data is missing):",
         "",
         "```sh",
         *bench["commands"],
@@ -573,7 +590,10 @@ def main() -> int:
     parser.add_argument("--report", action="store_true", help="only write the report from stored units")
     parser.add_argument("--docs", type=Path, default=Path("docs"), help="where results.md and results/ go")
     parser.add_argument("--jobs", type=int, default=1, help="processes for synth/build and scoring")
+    parser.add_argument("--units", type=Path, default=None,
+                        help="where the units' results live (default: DOCS/results/units, kept in git)")  # fmt: skip
     args = parser.parse_args()
+    store: Path = args.units if args.units is not None else args.docs / "results" / "units"
 
     from graspnet_planar.ranges import format_id_ranges, parse_id_ranges
 
@@ -589,16 +609,31 @@ def main() -> int:
     test_ids = parse_id_ranges(args.test_scenes or bench.test_scenes, what="--test-scenes")
     train_text = format_id_ranges(train_ids)
     print("benchmark data:", *commands, sep="\n  ", flush=True)
-    summary = out / "results" / "dataset.json"
+    summary = out / "dataset.json"
     if not summary.is_file():
         write_json(summary, dataset_summary(shards, bench.camera, train_ids, test_ids))
     counts = read_json(summary)
-    bound = label_bound(out, root, shards, bench.camera, test_ids, args.jobs)
+    stored_counts = store / "dataset.json"
+    if not stored_counts.is_file():
+        write_json(stored_counts, counts)
+    elif read_json(stored_counts) != counts:
+        print(f"error: the units in {store} were measured on other data than {shards}: label counts "
+              f"{read_json(stored_counts)} there, {counts} here (another benchmark, or its data changed); "
+              "give another --units folder", file=sys.stderr)  # fmt: skip
+        return 2
+    bound = label_bound(out, store, root, shards, bench.camera, test_ids, args.jobs)
     print(f"label upper bound: AP {bound['AP']:.2f}", flush=True)
 
     rows = [ROW_BY_KEY[k] for k in args.rows]
-    # cd rows need their source row's weights: train those first
-    ordered = sorted(rows, key=lambda r: r.cd_of is not None)
+    # a cd row needs its source row's weights at the same seed: right after that unit, while they are
+    # on this machine (a cd row without its source among --rows trains the source's weights itself)
+    plan: list[tuple[Row, int | None]] = []
+    for row in rows:
+        if row.cd_of and row.cd_of in args.rows:
+            continue
+        for seed in [None, *args.seeds]:
+            plan.append((row, seed))
+            plan += [(cd, seed) for cd in rows if cd.cd_of == row.key]
     ctx: dict[str, Any] = {
         "out": out, "bench": bench, "root": root, "shards": shards, "train": train_text, "test": test_ids,
         "overrides": args.overrides, "jobs": args.jobs,
@@ -606,31 +641,28 @@ def main() -> int:
     t_start = time.perf_counter()
     stopped, units = False, 0
     if not args.report:
-        for row in ordered:
-            for seed in [None, *args.seeds]:
-                path = out / "results" / row.key / ("untrained.json" if seed is None else f"seed{seed}.json")
-                if path.is_file():
-                    stored = read_json(path).get("recipe_hash")
-                    expected = unit_hash(row, seed, ctx)
-                    if stored == expected:
-                        continue
-                    # a result of another recipe (edited, or other --set): never reported as this one
-                    aside = path.with_name(f"{path.stem}.{stored}.json")
-                    path.replace(aside)
-                    print(f"{row.key}: {path.name} was recipe {stored}, not {expected}: moved to {aside.name}",
-                          flush=True)
-                over = args.max_minutes is not None and time.perf_counter() - t_start > 60 * args.max_minutes
-                if over and units:  # every call does at least one unit
-                    stopped = True
-                    break
-                t0 = time.perf_counter()
-                result = run_untrained(row, ctx) if seed is None else run_unit(row, seed, ctx)
-                write_json(path, result)
-                units += 1
-                what = "untrained" if seed is None else f"seed {seed}"
-                print(f"{row.key} {what}: AP {result['AP']:.2f} ({time.perf_counter() - t0:.0f} s)", flush=True)
-            if stopped:
+        for row, seed in plan:
+            path = store / row.key / ("untrained.json" if seed is None else f"seed{seed}.json")
+            if path.is_file():
+                stored = read_json(path).get("recipe_hash")
+                expected = unit_hash(row, seed, ctx)
+                if stored == expected:
+                    continue
+                # a result of another recipe (edited, or other --set): never reported as this one
+                aside = path.with_name(f"{path.stem}.{stored}.json")
+                path.replace(aside)
+                print(f"{row.key}: {path.name} was recipe {stored}, not {expected}: moved to {aside.name}",
+                      flush=True)
+            over = args.max_minutes is not None and time.perf_counter() - t_start > 60 * args.max_minutes
+            if over and units:  # every call does at least one unit
+                stopped = True
                 break
+            t0 = time.perf_counter()
+            result = run_untrained(row, ctx) if seed is None else run_unit(row, seed, ctx)
+            write_json(path, result)
+            units += 1
+            what = "untrained" if seed is None else f"seed {seed}"
+            print(f"{row.key} {what}: AP {result['AP']:.2f} ({time.perf_counter() - t0:.0f} s)", flush=True)
     meta = {
         "benchmark": {"name": bench.name, "camera": bench.camera, "commands": commands,
                       "train_scenes": train_text, "test_scenes": format_id_ranges(test_ids), **counts},
@@ -642,7 +674,7 @@ def main() -> int:
         "out_shown": os.path.relpath(out) if not out.is_absolute() else str(out),
     }
     hashes = {(row.key, seed): unit_hash(row, seed, ctx) for row in rows for seed in [None, *args.seeds]}
-    write_report(out, args.docs, meta, rows, args.seeds, hashes)
+    write_report(out, store, args.docs, meta, rows, args.seeds, hashes)
     print(f"wrote {args.docs / 'results.md'} and {args.docs / 'results' / 'cpu-benchmark.json'}")
     if stopped:
         print(f"stopped after {args.max_minutes} minutes; run the same command again to go on")

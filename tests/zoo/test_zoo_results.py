@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -30,8 +31,9 @@ def test_zoo_results_writes_the_schema_and_resumes(tiny_tree: Path, tiny_shards:
     out, docs = tmp_path / "run", tmp_path / "docs"
     first = run(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "1", "--max-minutes", "0")
     assert "stopped after" in first  # one unit (the untrained row), then the budget stops it
-    assert (out / "results" / "ggcnn2" / "untrained.json").is_file()
-    assert not (out / "results" / "ggcnn2" / "seed0.json").exists()
+    units = docs / "results" / "units"  # the default: beside the report, kept in git
+    assert (units / "ggcnn2" / "untrained.json").is_file()
+    assert not (units / "ggcnn2" / "seed0.json").exists()
 
     second = run(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "1")
     assert "untrained" not in second.split("label upper bound")[1].split("wrote")[0]  # stored: not run again
@@ -61,9 +63,9 @@ def test_zoo_results_writes_the_schema_and_resumes(tiny_tree: Path, tiny_shards:
     # aside, never reused or reported as the new one
     fourth = run(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "--set", "train.max_iters=5")
     assert fourth.count("training") == 1 and "moved to" in fourth
-    (row,) = json.loads((docs / "results" / "cpu-benchmark.json").read_text())["rows"]
-    assert row["iterations"] == 5 and row["seeds"] == [0]
-    aside = [p.name for p in (out / "results" / "ggcnn2").iterdir()]
+    (five,) = json.loads((docs / "results" / "cpu-benchmark.json").read_text())["rows"]
+    assert five["iterations"] == 5 and five["seeds"] == [0]
+    aside = [p.name for p in (units / "ggcnn2").iterdir()]
     assert any(name.startswith("seed0.") and name != "seed0.json" for name in aside), aside
     assert any(p.name.startswith("seed0.") for p in (out / "runs" / "cpu_ggcnn2").iterdir())
 
@@ -72,3 +74,23 @@ def test_zoo_results_writes_the_schema_and_resumes(tiny_tree: Path, tiny_shards:
     assert "training" not in fifth and "left out of the report" in fifth
     (row,) = json.loads((docs / "results" / "cpu-benchmark.json").read_text())["rows"]
     assert row["seeds"] == [] and row["untrained_AP"] is None
+
+    # another machine: the run folder (weights, predictions) is gone, the units in docs are not
+    picture = (docs / "results" / "predictions.png").read_bytes()
+    shutil.rmtree(out)
+    elsewhere = run(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "--set", "train.max_iters=5")
+    assert "training" not in elsewhere
+    assert (docs / "results" / "predictions.png").read_bytes() == picture  # kept: it shows the same unit
+    assert "## Predictions beside labels" in (docs / "results.md").read_text()
+    (again,) = json.loads((docs / "results" / "cpu-benchmark.json").read_text())["rows"]
+    assert again["AP"] == five["AP"] and again["seeds"] == [0]
+
+    # units of other data are refused, not mixed in
+    counts = json.loads((units / "dataset.json").read_text())
+    (units / "dataset.json").write_text(json.dumps({**counts, "train": {**counts["train"], "labels": 1}}))
+    cmd = [sys.executable, str(SCRIPT), "--root", str(tiny_tree), "--shards", str(tiny_shards), "--out", str(out),
+           "--docs", str(docs), "--train-scenes", "0", "--test-scenes", "1", "--rows", "ggcnn2", *TINY,
+           "--set", "train.max_iters=5", "--seeds", "0"]  # fmt: skip
+    refused = subprocess.run(cmd, capture_output=True, text=True)
+    assert refused.returncode == 2 and "measured on other data" in refused.stderr
+    (units / "dataset.json").write_text(json.dumps(counts))
