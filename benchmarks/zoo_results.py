@@ -50,6 +50,9 @@ from machine_info import machine
 #: In a unit's run folder: the recipe hash trained there (a changed recipe trains afresh).
 UNIT_NAME = "unit.json"
 
+#: AP points (percent) a trained row's worst seed must gain over its untrained weights to count as learned.
+UNTRAINED_MARGIN = 5.0
+
 #: In UNITS: which unit's predictions docs/results/predictions.png shows.
 PICTURE_NAME = "picture.json"
 
@@ -399,6 +402,15 @@ def reading(rows: list[dict[str, Any]]) -> list[str]:
             verdict = ("holds" if holds else "reversed") + spread
             pairs.append(f"{a['row']} {mean(a['AP']):.2f} vs {b['row']} {mean(b['AP']):.2f}: {verdict}")
         lines.append(f"- **{title}** — " + "; ".join(pairs) + ".")
+    learned = []
+    for r in rows:
+        if r["AP"] and r["untrained_AP"] is not None:
+            above = min(r["AP"]) - r["untrained_AP"]
+            learned.append(f"{r['row']} {min(r['AP']):.2f} vs {r['untrained_AP']:.2f}"
+                           + ("" if above >= UNTRAINED_MARGIN else " (not clearly)"))  # fmt: skip
+    if learned:
+        lines.append(f"- **Above its untrained self** (the worst seed against the initial weights; clearly: by "
+                     f"≥ {UNTRAINED_MARGIN:g} AP) — " + "; ".join(learned) + ".")  # fmt: skip
     return lines
 
 

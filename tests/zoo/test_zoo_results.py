@@ -55,6 +55,7 @@ def test_zoo_results_writes_the_schema_and_resumes(tiny_tree: Path, tiny_shards:
     markdown = (docs / "results.md").read_text()
     assert "| GG-CNN2 | `cpu_ggcnn2` |" in markdown and "27.45" in markdown  # ours beside the paper's
     assert "## Reading" in markdown and "Table II" in markdown
+    assert "Above its untrained self" in markdown and f"{min(row['AP']):.2f} vs {row['untrained_AP']:.2f}" in markdown
 
     third = run(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "1")
     assert "training" not in third  # everything stored
