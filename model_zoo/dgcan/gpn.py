@@ -174,9 +174,10 @@ def assign(
 
     Only overlapping pairs are scored (:func:`overlapping_pairs`): every rule here needs an IoU
     over 0 (a positive, a low-quality claim) or a box's best IoU, which is 0 without overlap. The
-    result equals the dense ``N × G`` IoU matrix's (``tests/zoo/test_dgcan_gpn.py`` compares them);
-    on a training view of the cpu-v1 benchmark (~2,000 anchors, ~3,700 labels) it is several times
-    faster (``benchmarks/bench_zoo_train.py``).
+    result equals the dense ``N × G`` IoU matrix's (``tests/zoo/test_dgcan_gpn.py`` compares them).
+    On cpu-v1 training views (~2,100 anchors or ~2,400 RoI candidates against ~2,100 labels) it is
+    11× faster than the dense matrix for the GPN and 1.9× for the RoI head, where the labels' own
+    hulls crowd on a few objects (``benchmarks/bench_assign.py``, docs/benchmarks.md).
 
     Parameters
     ----------
