@@ -134,8 +134,10 @@ def main() -> None:
                 raise SystemExit(f"{kind} call {len(slot['pairs'])}: {field} differs from the dense assignment")
     print(f"# {machine()}, torch {torch.__version__}, 1 thread, {datetime.date.today()}, "
           f"load average {os.getloadavg()[0]:.1f}")  # fmt: skip
-    print(f"# {args.recipe} on {args.shards}, {args.views} views, median of {args.repeats} per call; "
-          "results identical to the dense assignment\n")
+    print(
+        f"# {args.recipe} on {args.shards}, {args.views} views, median of {args.repeats} per call; "
+        "results identical to the dense assignment\n"
+    )
     print("| call | calls | boxes × labels (median) | dense ms | pairs ms | speed-up |")
     print("|---|---:|---|---:|---:|---:|")
     for kind, slot in times.items():

@@ -663,8 +663,7 @@ def main() -> int:
                 # a result of another recipe (edited, or other --set): never reported as this one
                 aside = path.with_name(f"{path.stem}.{stored}.json")
                 path.replace(aside)
-                print(f"{row.key}: {path.name} was recipe {stored}, not {expected}: moved to {aside.name}",
-                      flush=True)
+                print(f"{row.key}: {path.name} was recipe {stored}, not {expected}: moved to {aside.name}", flush=True)
             over = args.max_minutes is not None and time.perf_counter() - t_start > 60 * args.max_minutes
             if over and units:  # every call does at least one unit
                 stopped = True

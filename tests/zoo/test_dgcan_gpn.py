@@ -100,8 +100,12 @@ def dense_assign(boxes, gt, scores, *, pos_iou, neg_iou, min_pos_iou=0.0, low_qu
     gt_max = iou.max(dim=0).values
     label, matched = [], []
     for i in range(len(boxes)):
-        cand = [j for j in range(len(gt)) if iou[i, j] > pos_iou
-                or (low_quality and gt_max[j] > 0 and gt_max[j] >= min_pos_iou and iou[i, j] == gt_max[j])]
+        cand = [
+            j
+            for j in range(len(gt))
+            if iou[i, j] > pos_iou
+            or (low_quality and gt_max[j] > 0 and gt_max[j] >= min_pos_iou and iou[i, j] == gt_max[j])
+        ]
         if cand:
             top = max(scores[j] for j in cand)
             ties = [j for j in cand if scores[j] == top]
