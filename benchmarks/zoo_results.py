@@ -628,9 +628,9 @@ def main() -> int:
     stored_counts = store / "dataset.json"
     if not stored_counts.is_file():
         write_json(stored_counts, counts)
-    elif read_json(stored_counts) != counts:
+    elif (theirs := read_json(stored_counts)) != counts:
         print(f"error: the units in {store} were measured on other data than {shards}: label counts "
-              f"{read_json(stored_counts)} there, {counts} here (another benchmark, or its data changed); "
+              f"{theirs} there, {counts} here (another benchmark, or its data changed); "
               "give another --units folder", file=sys.stderr)  # fmt: skip
         return 2
     bound = label_bound(out, store, root, shards, bench.camera, test_ids, args.jobs)

@@ -18,11 +18,15 @@ TINY = ["--set", "data.scale=0.125", "--set", "train.max_iters=4", "--set", "tra
         "--set", "train.warmup_iters=0", "--set", "train.lr_steps=[]", "--set", "train.batch_size=2"]  # fmt: skip
 
 
-def run(tiny_tree: Path, tiny_shards: Path, out: Path, docs: Path, *extra: str) -> str:
+def launch(tiny_tree: Path, tiny_shards: Path, out: Path, docs: Path, *extra: str) -> subprocess.CompletedProcess[str]:
     cmd = [sys.executable, str(SCRIPT), "--root", str(tiny_tree), "--shards", str(tiny_shards), "--out", str(out),
            "--docs", str(docs), "--train-scenes", "0", "--test-scenes", "1", "--rows", "ggcnn2",
            *TINY, *extra]  # fmt: skip
-    done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    return subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+
+
+def run(tiny_tree: Path, tiny_shards: Path, out: Path, docs: Path, *extra: str) -> str:
+    done = launch(tiny_tree, tiny_shards, out, docs, *extra)
     assert done.returncode == 0, done.stdout + done.stderr
     return done.stdout
 
@@ -89,9 +93,6 @@ def test_zoo_results_writes_the_schema_and_resumes(tiny_tree: Path, tiny_shards:
     # units of other data are refused, not mixed in
     counts = json.loads((units / "dataset.json").read_text())
     (units / "dataset.json").write_text(json.dumps({**counts, "train": {**counts["train"], "labels": 1}}))
-    cmd = [sys.executable, str(SCRIPT), "--root", str(tiny_tree), "--shards", str(tiny_shards), "--out", str(out),
-           "--docs", str(docs), "--train-scenes", "0", "--test-scenes", "1", "--rows", "ggcnn2", *TINY,
-           "--set", "train.max_iters=5", "--seeds", "0"]  # fmt: skip
-    refused = subprocess.run(cmd, capture_output=True, text=True)
+    refused = launch(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "--set", "train.max_iters=5")
     assert refused.returncode == 2 and "measured on other data" in refused.stderr
     (units / "dataset.json").write_text(json.dumps(counts))
