@@ -185,7 +185,7 @@ class _Worker:
         if phase is None:  # retired between the claim and now (claim_job only takes configured phases)
             ok = services.fail_job(self.sessions, job.job_id, job.lease, public_error=services.retired_error(job.phase),
                                    host_log=f"phase {job.phase!r} is not in this worker's config", retryable=False)
-            return "retired" if ok else "lost"
+            return "retired" if ok else self._lease_lost(job, "nothing recorded")
         task = {
             "ground_truth": str(self.config.ground_truth), "artefact": str(job.artefact), "camera": job.camera,
             "scenes": list(phase.scenes), "split": phase.split, "protocol": phase.protocol, "jobs": self.jobs,
@@ -274,6 +274,12 @@ class _Worker:
             return self._record(job, message, exitcode, lost.is_set(), timed_out, time.monotonic() - started,
                                 output)  # fmt: skip
 
+    @staticmethod
+    def _lease_lost(job: services.ClaimedJob, what: str) -> str:
+        """The one place a lost lease is reported (cancelled, or requeued after a missed heartbeat)."""
+        log.warning("job %d: the lease was lost (cancelled or taken over); %s", job.job_id, what)
+        return "lost"
+
     def _record(self, job: services.ClaimedJob, message: dict[str, Any] | None, exitcode: int | None, lost: bool,
                 timed_out: bool, seconds: float, output: str) -> str:  # fmt: skip
         where = f"worker {self.worker_id} (pid {os.getpid()}, host {socket.gethostname()})"
@@ -281,16 +287,15 @@ class _Worker:
         kind = None if message is None else message.get("kind")
         if kind == "ok":
             ok = services.complete_job(self.sessions, job.job_id, job.lease, message["report"])  # type: ignore[index]
-            return "done" if ok else "lost"
+            return "done" if ok else self._lease_lost(job, "its result was not recorded")
         if kind == "invalid":
             assert message is not None
             ok = services.fail_job(self.sessions, job.job_id, job.lease, public_error=message["message"],
                                    host_log=f"{where}: the submission does not validate\n{message['traceback']}",
                                    retryable=False, problems=message["problems"])  # fmt: skip
-            return "invalid" if ok else "lost"
+            return "invalid" if ok else self._lease_lost(job, "its result was not recorded")
         if lost:
-            log.warning("job %d: the lease was lost (cancelled or taken over); scoring stopped", job.job_id)
-            return "lost"
+            return self._lease_lost(job, "scoring stopped")
         if kind is None and self.stopping():
             services.release_job(self.sessions, job.job_id, job.lease, reason=f"{where} shutting down")
             return "released"
@@ -308,7 +313,7 @@ class _Worker:
             host_log += f"\n--- scoring process output (tail)\n{output}"
         ok = services.fail_job(self.sessions, job.job_id, job.lease, public_error=generic, host_log=host_log,
                                retryable=True, config=self.config)  # fmt: skip
-        return "retry" if ok else "lost"
+        return "retry" if ok else self._lease_lost(job, "its failure was not recorded")
 
 
 def _default_id() -> str:
