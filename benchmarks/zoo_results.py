@@ -8,7 +8,9 @@ checkpoint), predicts the test scenes, scores them with ``graspnet-planar-v1`` a
 result in ``UNITS/<row>/seed<k>.json`` (a stored unit is not run again). Each row is also scored
 untrained (its recipe's initial weights, seed 0), so a row that learned nothing shows it. DGCAN-CD is
 ``cpu_dgcan``'s weights predicted with the collision filter: no training of its own; it runs right
-after each seed of DGCAN, while the weights are there.
+after each seed of DGCAN, while the weights are there. DGCAN's kept checkpoints are scored as well
+(``UNITS/dgcan/seed<k>-checkpoints.json``): its AP against iterations, which says whether the
+schedule is what keeps it below its goal.
 
 ``UNITS`` defaults to ``DOCS/results/units``: the units are small JSON files kept in the repository
 beside the report, so the benchmark goes on across machines and sittings (the data is regenerated
@@ -55,6 +57,13 @@ UNTRAINED_MARGIN = 5.0
 
 #: In UNITS: which unit's predictions docs/results/predictions.png shows.
 PICTURE_NAME = "picture.json"
+
+#: Rows whose kept checkpoints are scored too (``UNITS/<row>/seed<k>-checkpoints.json``): AP against
+#: training iterations, the measurement of whether the schedule or the data bounds the row.
+CURVE_ROWS = ("dgcan",)
+
+#: The full-size recipe ``cpu_dgcan`` extends (its schedule is the paper's).
+FULL_RECIPE = "dgcan_r50"
 
 #: The paper's AP (percent) per row and camera: (seen, similar, novel). Table II gives RealSense and
 #: Kinect; the ablation tables IV and V give RealSense only.
@@ -230,6 +239,17 @@ def unit_config(row: Row, seed: int, overrides: list[str], bench: Benchmark, tra
                                         "train.device='cpu'", *overrides])  # fmt: skip
 
 
+def full_iterations() -> int | None:
+    """The iterations of the full-size recipe (``dgcan_r50``, the paper's schedule) the CPU recipes shorten."""
+    from graspnet_planar.errors import ConfigError
+    from model_zoo.config import load_zoo_config
+
+    try:
+        return int(load_zoo_config(FULL_RECIPE).train.max_iters)
+    except ConfigError:  # a tree without the full recipe: say nothing about it
+        return None
+
+
 def unit_hash(row: Row, seed: int | None, ctx: dict[str, Any]) -> str:
     """The recipe hash a stored unit of ``row`` at ``seed`` (None: untrained, seed 0) must carry."""
     from model_zoo.config import recipe_hash
@@ -311,6 +331,39 @@ def run_unit(row: Row, seed: int, ctx: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def checkpoint_path(store: Path, row: Row, seed: int) -> Path:
+    return store / row.key / f"seed{seed}-checkpoints.json"
+
+
+def run_checkpoints(row: Row, seed: int, ctx: dict[str, Any]) -> dict[str, Any] | None:
+    """Score the kept checkpoints before the final weights of a trained unit (AP against iterations);
+    ``None`` when this machine has none of that recipe's (the unit was trained elsewhere)."""
+    from model_zoo.config import recipe_hash
+    from model_zoo.predict import predict_shards
+    from model_zoo.train import CHECKPOINT_DIR
+
+    config = unit_config(row, seed, ctx["overrides"], ctx["bench"], ctx["train"])
+    run = ctx["out"] / "runs" / row.recipe / f"seed{seed}"
+    marker = run / UNIT_NAME
+    if not marker.is_file() or read_json(marker).get("recipe_hash") != recipe_hash(config):
+        return None
+    points = []
+    for weights in sorted((run / CHECKPOINT_DIR).glob("step_*.pt")):
+        step = int(weights.stem.removeprefix("step_"))
+        if step >= config.train.max_iters:  # the final weights: the unit itself
+            continue
+        pred = ctx["out"] / "predictions" / row.key / f"seed{seed}-step{step}"
+        predict_shards(weights, ctx["shards"], pred, camera=ctx["bench"].camera, scenes=ctx["test"],
+                       root=ctx["root"], device="cpu", overwrite=True, method=f"{row.label} seed {seed} step {step}",
+                       progress=False)  # fmt: skip
+        scored = score(ctx["root"], pred, ctx["bench"].camera, ctx["test"], ctx["jobs"])
+        points.append({"step": step, **{k: scored[k] for k in ("AP", "AP0.8", "AP0.4")}})
+        shutil.rmtree(pred)
+    if not points:
+        return None
+    return {"recipe_hash": recipe_hash(config), "seed": seed, "points": points}
+
+
 def run_untrained(row: Row, ctx: dict[str, Any]) -> dict[str, Any]:
     """Score the recipe's initial weights (seed 0): what the row reaches without learning."""
     import torch
@@ -358,6 +411,8 @@ def collect(
         units = [read_json(p) for s in seeds if current(p := store / row.key / f"seed{s}.json", (row.key, s))]
         untrained = store / row.key / "untrained.json"
         untrained_ok = current(untrained, (row.key, None))
+        curves = {u["seed"]: read_json(p)["points"] for u in units
+                  if current(p := checkpoint_path(store, row, u["seed"]), (row.key, u["seed"]))}  # fmt: skip
         paper = PAPER_AP.get(row.paper, {}).get("realsense")
         collected.append({
             "row": row.label,
@@ -373,8 +428,18 @@ def collect(
             "iterations": units[0]["iterations"] if units else None,
             "train_seconds": [u["train_seconds"] for u in units],
             "loss_flattened": [u["loss_flattened"] for u in units],
+            # AP (percent) at the kept checkpoints, then the final weights: one list per step, per seed
+            "AP_by_iteration": iteration_table(units, curves) if units and len(curves) == len(units) else None,
         })  # fmt: skip
     return collected
+
+
+def iteration_table(units: list[dict[str, Any]], curves: dict[int, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """``[{"step": s, "AP": [one per seed]}, ...]`` over the steps every seed has, the final weights last."""
+    steps = sorted(set.intersection(*({p["step"] for p in curves[u["seed"]]} for u in units)))
+    table = [{"step": step, "AP": [next(p["AP"] for p in curves[u["seed"]] if p["step"] == step) for u in units]}
+             for step in steps]  # fmt: skip
+    return [*table, {"step": units[0]["iterations"], "AP": [u["AP"] for u in units]}]
 
 
 def mean(values: list[float]) -> float:
@@ -570,6 +635,17 @@ def render_markdown(data: dict[str, Any], meta: dict[str, Any], picture: tuple[s
                   f"`{picture[0]}` seed {seeds[0]}, scene {picture[1]} view {picture[2]}: the best 50 predictions "
                   "(left) and labels (right), coloured by score.", "",
                   "![predictions](results/predictions.png)"]  # fmt: skip
+    curved = [r for r in data["rows"] if r.get("AP_by_iteration")]
+    if curved:
+        lines += ["", "## AP against training iterations", "",
+                  "The kept checkpoints, predicted and scored like the final weights (AP, percent; the last "
+                  "line is the final weights).", ""]  # fmt: skip
+    for r in curved:
+        lines += [f"| {r['row']}: iteration | " + " | ".join(f"seed {s}" for s in r["seeds"]) + " | mean |",
+                  "|---:|" + "---:|" * (len(r["seeds"]) + 1)]  # fmt: skip
+        lines += [f"| {p['step']} | " + " | ".join(f"{ap:.2f}" for ap in p["AP"]) + f" | {mean(p['AP']):.2f} |"
+                  for p in r["AP_by_iteration"]]  # fmt: skip
+        lines.append("")
     lines += ["", "## Reading", "", *reading(data["rows"]), ""]
     missing = [r["row"] for r in data["rows"] if len(r["AP"]) < len(seeds)]
     if missing:
@@ -579,8 +655,33 @@ def render_markdown(data: dict[str, Any], meta: dict[str, Any], picture: tuple[s
     if dgcan:
         reached = mean(dgcan["AP"]) >= bound / 3
         lines += [f"DGCAN (cpu) mean AP {mean(dgcan['AP']):.2f} against one third of the label bound "
-                  f"{bound / 3:.2f}: {'reached' if reached else 'not reached'}.", ""]  # fmt: skip
+                  f"{bound / 3:.2f}: {'reached' if reached else 'not reached'}."
+                  + ("" if reached else " " + what_bounds(dgcan, bound, meta.get("full_iterations"))), ""]  # fmt: skip
     return "\n".join(lines)
+
+
+def what_bounds(row: dict[str, Any], bound: float, full_iterations: int | None) -> str:
+    """The measured reading of what keeps a row below its goal: the AP still rising at the end of the
+    schedule (the schedule bounds it) or flat (something else does)."""
+    table = row.get("AP_by_iteration") or []
+    if len(table) < 2:
+        return "Its AP against iterations is not measured (no kept checkpoints scored)."
+    before, last = table[-2], table[-1]
+    gain = mean(last["AP"]) - mean(before["AP"])
+    every = all(b > a for a, b in zip(before["AP"], last["AP"], strict=True))
+    flat = [f for f in row["loss_flattened"] if f is not None]
+    loss = "had flattened" if flat and all(flat) else "had not flattened" if flat else "is too short to judge"
+    train_s = [t for t in row["train_seconds"] if t is not None]
+    text = (f"What bounds it, measured: from iteration {before['step']} to {last['step']} its mean AP rose by "
+            f"{gain:+.2f}{' on every seed' if every else ''}, and its loss {loss}; the labels themselves score "
+            f"{bound:.2f}.")  # fmt: skip
+    if gain > 0 and every:
+        text += (f" The schedule bounds it: {last['step']} iterations cost {mean(train_s) / 60:.0f} min a seed "
+                 "here (two units at a time on 2 cores)") if train_s else " The schedule bounds it"  # fmt: skip
+        text += f"; the full recipe `{FULL_RECIPE}` trains {full_iterations:,}." if full_iterations else "."
+    else:
+        text += " More iterations of this schedule would not close the gap alone."
+    return text
 
 
 # -- main ------------------------------------------------------------------------------------------------
@@ -683,7 +784,26 @@ def main() -> int:
         "test_scenes": test_ids,
         "overrides": args.overrides,
         "out_shown": os.path.relpath(out) if not out.is_absolute() else str(out),
+        "full_iterations": full_iterations(),
     }
+    if not args.report and not stopped:
+        for row in rows:
+            if row.key not in CURVE_ROWS:
+                continue
+            for seed in args.seeds:
+                path, expected = checkpoint_path(store, row, seed), unit_hash(row, seed, ctx)
+                stored_unit = store / row.key / f"seed{seed}.json"
+                if not stored_unit.is_file() or (path.is_file() and read_json(path).get("recipe_hash") == expected):
+                    continue
+                t0 = time.perf_counter()
+                curve = run_checkpoints(row, seed, ctx)
+                if curve is None:
+                    print(f"{row.key} seed {seed}: no checkpoints of recipe {expected} under {out / 'runs'}: "
+                          "its AP against iterations is not measured here", flush=True)  # fmt: skip
+                    continue
+                write_json(path, curve)
+                print(f"{row.key} seed {seed}: checkpoints " + ", ".join(f"{p['step']}: AP {p['AP']:.2f}"
+                      for p in curve["points"]) + f" ({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
     hashes = {(row.key, seed): unit_hash(row, seed, ctx) for row in rows for seed in [None, *args.seeds]}
     write_report(out, store, args.docs, meta, rows, args.seeds, hashes)
     print(f"wrote {args.docs / 'results.md'} and {args.docs / 'results' / 'cpu-benchmark.json'}")

@@ -96,3 +96,50 @@ def test_zoo_results_writes_the_schema_and_resumes(tiny_tree: Path, tiny_shards:
     refused = launch(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "--set", "train.max_iters=5")
     assert refused.returncode == 2 and "measured on other data" in refused.stderr
     (units / "dataset.json").write_text(json.dumps(counts))
+
+
+def test_zoo_results_scores_the_kept_checkpoints_of_dgcan(tiny_tree: Path, tiny_shards: Path, tmp_path: Path) -> None:
+    out, docs = tmp_path / "run", tmp_path / "docs"
+    cmd = [sys.executable, str(SCRIPT), "--root", str(tiny_tree), "--shards", str(tiny_shards), "--out", str(out),
+           "--docs", str(docs), "--train-scenes", "0", "--test-scenes", "1", "--rows", "dgcan", "--seeds", "0",
+           *TINY, "--set", "train.checkpoint_every=2"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert done.returncode == 0, done.stdout + done.stderr
+    curve = json.loads((docs / "results" / "units" / "dgcan" / "seed0-checkpoints.json").read_text())
+    assert [p["step"] for p in curve["points"]] == [2]  # step 4 is the final weights: the unit itself
+    (row,) = json.loads((docs / "results" / "cpu-benchmark.json").read_text())["rows"]
+    assert [p["step"] for p in row["AP_by_iteration"]] == [2, 4]
+    assert row["AP_by_iteration"][-1]["AP"] == row["AP"]
+    markdown = (docs / "results.md").read_text()
+    assert "## AP against training iterations" in markdown and "| DGCAN (cpu): iteration | seed 0 | mean |" in markdown
+    assert "from iteration 2 to 4" in markdown or "DGCAN (cpu) mean AP" in markdown and ": reached" in markdown
+
+    again = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert again.returncode == 0 and "checkpoints" not in again.stdout.split("label upper bound")[1]  # stored
+
+    # another machine: no run folders, the stored curve is still reported; a missing one is said so
+    shutil.rmtree(out)
+    (docs / "results" / "units" / "dgcan" / "seed0-checkpoints.json").unlink()
+    elsewhere = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert elsewhere.returncode == 0, elsewhere.stderr
+    assert "its AP against iterations is not measured here" in elsewhere.stdout
+    (row,) = json.loads((docs / "results" / "cpu-benchmark.json").read_text())["rows"]
+    assert row["AP_by_iteration"] is None
+
+
+def test_what_bounds_reads_the_schedule_from_the_measured_curve() -> None:
+    sys.path.insert(0, str(SCRIPT.parent))
+    try:
+        import zoo_results
+    finally:
+        sys.path.remove(str(SCRIPT.parent))
+    rising = {"AP_by_iteration": [{"step": 500, "AP": [10.0, 11.0]}, {"step": 1000, "AP": [17.0, 18.0]}],
+              "loss_flattened": [False, False], "train_seconds": [3000.0, 3000.0]}  # fmt: skip
+    text = zoo_results.what_bounds(rising, 85.0, 64500)
+    assert "rose by +7.00 on every seed" in text and "loss had not flattened" in text
+    assert "The schedule bounds it: 1000 iterations cost 50 min a seed" in text and "64,500" in text
+    flat = {**rising, "AP_by_iteration": [{"step": 500, "AP": [17.5, 18.0]}, {"step": 1000, "AP": [17.0, 18.5]}],
+            "loss_flattened": [True, True]}  # fmt: skip
+    text = zoo_results.what_bounds(flat, 85.0, 64500)
+    assert "on every seed" not in text and "would not close the gap alone" in text and "had flattened" in text
+    assert "not measured" in zoo_results.what_bounds({**rising, "AP_by_iteration": None}, 85.0, None)
