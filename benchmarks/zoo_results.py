@@ -239,15 +239,18 @@ def unit_config(row: Row, seed: int, overrides: list[str], bench: Benchmark, tra
                                         "train.device='cpu'", *overrides])  # fmt: skip
 
 
-def full_iterations() -> int | None:
-    """The iterations of the full-size recipe (``dgcan_r50``, the paper's schedule) the CPU recipes shorten."""
+def schedule(ctx: dict[str, Any]) -> dict[str, Any]:
+    """DGCAN (cpu)'s learning-rate steps and the iterations of the full-size recipe it shortens
+    (``dgcan_r50``, the paper's schedule; None in a tree without it)."""
     from graspnet_planar.errors import ConfigError
     from model_zoo.config import load_zoo_config
 
+    train = unit_config(ROW_BY_KEY["dgcan"], 0, ctx["overrides"], ctx["bench"], ctx["train"]).train
     try:
-        return int(load_zoo_config(FULL_RECIPE).train.max_iters)
-    except ConfigError:  # a tree without the full recipe: say nothing about it
-        return None
+        full: int | None = int(load_zoo_config(FULL_RECIPE).train.max_iters)
+    except ConfigError:
+        full = None
+    return {"lr_steps": list(train.lr_steps), "lr_gamma": train.lr_gamma, "full_iterations": full}
 
 
 def unit_hash(row: Row, seed: int | None, ctx: dict[str, Any]) -> str:
@@ -656,29 +659,37 @@ def render_markdown(data: dict[str, Any], meta: dict[str, Any], picture: tuple[s
         reached = mean(dgcan["AP"]) >= bound / 3
         lines += [f"DGCAN (cpu) mean AP {mean(dgcan['AP']):.2f} against one third of the label bound "
                   f"{bound / 3:.2f}: {'reached' if reached else 'not reached'}."
-                  + ("" if reached else " " + what_bounds(dgcan, bound, meta.get("full_iterations"))), ""]  # fmt: skip
+                  + ("" if reached else " " + what_bounds(dgcan, bound, meta.get("schedule", {}))), ""]  # fmt: skip
     return "\n".join(lines)
 
 
-def what_bounds(row: dict[str, Any], bound: float, full_iterations: int | None) -> str:
-    """The measured reading of what keeps a row below its goal: the AP still rising at the end of the
-    schedule (the schedule bounds it) or flat (something else does)."""
+def what_bounds(row: dict[str, Any], bound: float, schedule: dict[str, Any]) -> str:
+    """The measured reading of what keeps a row below its goal, from its AP against iterations: still
+    rising at the end of a loss curve that has not flattened (the schedule bounds it), or not."""
     table = row.get("AP_by_iteration") or []
     if len(table) < 2:
         return "Its AP against iterations is not measured (no kept checkpoints scored)."
+    steps = list(schedule.get("lr_steps") or [])
+    gamma = schedule.get("lr_gamma")
+    parts = []
+    for a, b in itertools.pairwise(table):
+        drop = [s for s in steps if a["step"] <= s < b["step"]]
+        after = f" (the learning rate ×{gamma:g} at {', '.join(map(str, drop))})" if drop and gamma else ""
+        parts.append(f"{mean(a['AP']):.2f} → {mean(b['AP']):.2f} from iteration {a['step']} to {b['step']}{after}")
     before, last = table[-2], table[-1]
-    gain = mean(last["AP"]) - mean(before["AP"])
-    every = all(b > a for a, b in zip(before["AP"], last["AP"], strict=True))
+    every = all(y > x for x, y in zip(before["AP"], last["AP"], strict=True))
     flat = [f for f in row["loss_flattened"] if f is not None]
     loss = "had flattened" if flat and all(flat) else "had not flattened" if flat else "is too short to judge"
-    train_s = [t for t in row["train_seconds"] if t is not None]
-    text = (f"What bounds it, measured: from iteration {before['step']} to {last['step']} its mean AP rose by "
-            f"{gain:+.2f}{' on every seed' if every else ''}, and its loss {loss}; the labels themselves score "
-            f"{bound:.2f}.")  # fmt: skip
-    if gain > 0 and every:
-        text += (f" The schedule bounds it: {last['step']} iterations cost {mean(train_s) / 60:.0f} min a seed "
-                 "here (two units at a time on 2 cores)") if train_s else " The schedule bounds it"  # fmt: skip
-        text += f"; the full recipe `{FULL_RECIPE}` trains {full_iterations:,}." if full_iterations else "."
+    text = (f"What bounds it, measured (the table above): its mean AP went {'; '.join(parts)}; the last step "
+            f"{'rose on every seed' if every else 'did not rise on every seed'}, and its loss {loss}; the labels "
+            f"themselves score {bound:.2f}.")  # fmt: skip
+    if every and loss == "had not flattened":
+        train_s = [t for t in row["train_seconds"] if t is not None]
+        cost = f" cost {mean(train_s) / 60:.0f} min a seed here (two units at a time on 2 cores)" if train_s else ""
+        text += f" The schedule bounds it: {last['step']} iterations{cost}"
+        full = schedule.get("full_iterations")
+        text += f"; the full recipe `{FULL_RECIPE}` trains {full:,}." if full else "."
+        text += f" Whether a longer CPU schedule reaches {bound / 3:.2f} is not measured here."
     else:
         text += " More iterations of this schedule would not close the gap alone."
     return text
@@ -784,7 +795,7 @@ def main() -> int:
         "test_scenes": test_ids,
         "overrides": args.overrides,
         "out_shown": os.path.relpath(out) if not out.is_absolute() else str(out),
-        "full_iterations": full_iterations(),
+        "schedule": schedule(ctx),
     }
     if not args.report and not stopped:
         for row in rows:

@@ -112,7 +112,7 @@ def test_zoo_results_scores_the_kept_checkpoints_of_dgcan(tiny_tree: Path, tiny_
     assert row["AP_by_iteration"][-1]["AP"] == row["AP"]
     markdown = (docs / "results.md").read_text()
     assert "## AP against training iterations" in markdown and "| DGCAN (cpu): iteration | seed 0 | mean |" in markdown
-    assert "from iteration 2 to 4" in markdown or "DGCAN (cpu) mean AP" in markdown and ": reached" in markdown
+    assert "from iteration 2 to 4" in markdown or ("DGCAN (cpu) mean AP" in markdown and ": reached" in markdown)
 
     again = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
     assert again.returncode == 0 and "checkpoints" not in again.stdout.split("label upper bound")[1]  # stored
@@ -133,13 +133,17 @@ def test_what_bounds_reads_the_schedule_from_the_measured_curve() -> None:
         import zoo_results
     finally:
         sys.path.remove(str(SCRIPT.parent))
-    rising = {"AP_by_iteration": [{"step": 500, "AP": [10.0, 11.0]}, {"step": 1000, "AP": [17.0, 18.0]}],
+    schedule = {"lr_steps": [750], "lr_gamma": 0.1, "full_iterations": 64500}
+    rising = {"AP_by_iteration": [{"step": 500, "AP": [3.0, 4.0]}, {"step": 750, "AP": [16.0, 17.0]},
+                                  {"step": 1000, "AP": [17.0, 18.0]}],
               "loss_flattened": [False, False], "train_seconds": [3000.0, 3000.0]}  # fmt: skip
-    text = zoo_results.what_bounds(rising, 85.0, 64500)
-    assert "rose by +7.00 on every seed" in text and "loss had not flattened" in text
+    text = zoo_results.what_bounds(rising, 85.0, schedule)
+    assert "3.50 → 16.50 from iteration 500 to 750; 16.50 → 17.50 from iteration 750 to 1000 (the learning " \
+           "rate ×0.1 at 750)" in text  # fmt: skip
+    assert "rose on every seed" in text and "loss had not flattened" in text
     assert "The schedule bounds it: 1000 iterations cost 50 min a seed" in text and "64,500" in text
     flat = {**rising, "AP_by_iteration": [{"step": 500, "AP": [17.5, 18.0]}, {"step": 1000, "AP": [17.0, 18.5]}],
             "loss_flattened": [True, True]}  # fmt: skip
-    text = zoo_results.what_bounds(flat, 85.0, 64500)
-    assert "on every seed" not in text and "would not close the gap alone" in text and "had flattened" in text
-    assert "not measured" in zoo_results.what_bounds({**rising, "AP_by_iteration": None}, 85.0, None)
+    text = zoo_results.what_bounds(flat, 85.0, schedule)
+    assert "did not rise on every seed" in text and "would not close the gap alone" in text and "had flattened" in text
+    assert "not measured" in zoo_results.what_bounds({**rising, "AP_by_iteration": None}, 85.0, {})
