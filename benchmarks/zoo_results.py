@@ -644,11 +644,12 @@ def render_markdown(data: dict[str, Any], meta: dict[str, Any], picture: tuple[s
                   "The kept checkpoints, predicted and scored like the final weights (AP, percent; the last "
                   "line is the final weights).", ""]  # fmt: skip
     for r in curved:
+        if lines[-1]:
+            lines.append("")
         lines += [f"| {r['row']}: iteration | " + " | ".join(f"seed {s}" for s in r["seeds"]) + " | mean |",
                   "|---:|" + "---:|" * (len(r["seeds"]) + 1)]  # fmt: skip
         lines += [f"| {p['step']} | " + " | ".join(f"{ap:.2f}" for ap in p["AP"]) + f" | {mean(p['AP']):.2f} |"
                   for p in r["AP_by_iteration"]]  # fmt: skip
-        lines.append("")
     lines += ["", "## Reading", "", *reading(data["rows"]), ""]
     missing = [r["row"] for r in data["rows"] if len(r["AP"]) < len(seeds)]
     if missing:
