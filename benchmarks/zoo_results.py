@@ -42,6 +42,7 @@ import shlex
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -225,8 +226,12 @@ def label_bound(out: Path, units: Path, root: Path, shards: Path, camera: str, t
     path = units / "labels.json"
     if path.is_file():
         return dict(read_json(path))
-    pred = write_label_submission(shards, out / "predictions" / "labels", camera=camera, scenes=test, overwrite=True)
-    result = score(root, pred, camera, test, jobs)
+    # a folder of this process's own: parts of the benchmark run side by side, and two of them scoring
+    # the labels at once must not write (and clean up) the same submission folder
+    (out / "predictions").mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="labels-", dir=out / "predictions") as tmp:
+        pred = write_label_submission(shards, Path(tmp) / "labels", camera=camera, scenes=test)
+        result = score(root, pred, camera, test, jobs)
     write_json(path, result)
     return result
 

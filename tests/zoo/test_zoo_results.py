@@ -12,6 +12,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "zoo_results.py"
 TINY = ["--set", "data.scale=0.125", "--set", "train.max_iters=4", "--set", "train.log_every=1",
@@ -127,12 +128,31 @@ def test_zoo_results_scores_the_kept_checkpoints_of_dgcan(tiny_tree: Path, tiny_
     assert row["AP_by_iteration"] is None
 
 
-def test_what_bounds_reads_the_schedule_from_the_measured_curve() -> None:
+def import_script() -> Any:
     sys.path.insert(0, str(SCRIPT.parent))
     try:
         import zoo_results
     finally:
         sys.path.remove(str(SCRIPT.parent))
+    return zoo_results
+
+
+def test_the_label_bound_writes_a_folder_of_its_own(tiny_tree: Path, tiny_shards: Path, tmp_path: Path) -> None:
+    # two parts of the benchmark started side by side both score the labels: neither may write or
+    # delete the other's submission (one such run crashed on a file the other had removed)
+    zoo_results = import_script()
+    out, units = tmp_path / "run", tmp_path / "units"
+    other = out / "predictions" / "labels"
+    other.mkdir(parents=True)
+    (other / "half-written.npy").write_bytes(b"another process's")
+    bound = zoo_results.label_bound(out, units, tiny_tree, tiny_shards, "realsense", [1], 1)
+    assert bound["AP"] > 0 and json.loads((units / "labels.json").read_text()) == bound
+    assert (other / "half-written.npy").read_bytes() == b"another process's"
+    assert sorted(p.name for p in (out / "predictions").iterdir()) == ["labels"]  # its own folder is gone
+
+
+def test_what_bounds_reads_the_schedule_from_the_measured_curve() -> None:
+    zoo_results = import_script()
     schedule = {"lr_steps": [750], "lr_gamma": 0.1, "full_iterations": 64500}
     rising = {"AP_by_iteration": [{"step": 500, "AP": [3.0, 4.0]}, {"step": 750, "AP": [16.0, 17.0]},
                                   {"step": 1000, "AP": [17.0, 18.0]}],
