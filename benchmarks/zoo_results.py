@@ -288,16 +288,41 @@ def flattened(curve: list[list[float]], tolerance: float = 0.05) -> bool | None:
     return bool(abs(before - last) <= tolerance * abs(before))
 
 
+def unit_path(store: Path, key: str, seed: int | None) -> Path:
+    """Where a stored unit of row ``key`` lives (``seed`` None: the untrained one)."""
+    return store / key / ("untrained.json" if seed is None else f"seed{seed}.json")
+
+
+def checkpoint_path(store: Path, row: Row, seed: int) -> Path:
+    return store / row.key / f"seed{seed}-checkpoints.json"
+
+
+def run_folder(ctx: dict[str, Any], recipe: str, seed: int) -> Path:
+    """The training run of ``recipe`` at ``seed`` (weights, checkpoints, metrics)."""
+    return Path(ctx["out"]) / "runs" / recipe / f"seed{seed}"
+
+
+def predict_and_score(row: Row, weights: Path, name: str, what: str, ctx: dict[str, Any]) -> dict[str, Any]:
+    """Predict the test scenes with ``weights`` into ``OUT/predictions/<row>/<name>`` (with the
+    collision filter for a CD row) and score them; ``what`` names the weights in the submission."""
+    from model_zoo.predict import predict_shards
+
+    pred = Path(ctx["out"]) / "predictions" / row.key / name
+    camera = ctx["bench"].camera
+    predict_shards(weights, ctx["shards"], pred, camera=camera, scenes=ctx["test"], root=ctx["root"],
+                   collision_filter=row.cd_of is not None, device="cpu", overwrite=True,
+                   method=f"{row.label} {what}", progress=False)  # fmt: skip
+    return score(ctx["root"], pred, camera, ctx["test"], ctx["jobs"])
+
+
 def run_unit(row: Row, seed: int, ctx: dict[str, Any]) -> dict[str, Any]:
     """Train (or reuse) and score one row at one seed; the stored result."""
     from model_zoo.config import recipe_hash
-    from model_zoo.predict import predict_shards
     from model_zoo.train import FINAL_NAME, latest_checkpoint, train
 
-    out, bench = ctx["out"], ctx["bench"]
     source = ROW_BY_KEY[row.cd_of] if row.cd_of else row
-    config = unit_config(source, seed, ctx["overrides"], bench, ctx["train"])
-    run = out / "runs" / source.recipe / f"seed{seed}"
+    config = unit_config(source, seed, ctx["overrides"], ctx["bench"], ctx["train"])
+    run = run_folder(ctx, source.recipe, seed)
     expected = recipe_hash(config)
     marker = run / UNIT_NAME
     if marker.is_file() and (old := read_json(marker).get("recipe_hash")) != expected:
@@ -318,12 +343,8 @@ def run_unit(row: Row, seed: int, ctx: dict[str, Any]) -> dict[str, Any]:
         write_json(timing, {"train_seconds": time.perf_counter() - t0, "resumed": resumed})
     weights = run / FINAL_NAME
     trained = read_json(timing) if timing.is_file() else {"train_seconds": None, "resumed": None}
-    pred = out / "predictions" / row.key / f"seed{seed}"
     t1 = time.perf_counter()
-    predict_shards(weights, ctx["shards"], pred, camera=bench.camera, scenes=ctx["test"], root=ctx["root"],
-                   collision_filter=row.cd_of is not None, device="cpu", overwrite=True,
-                   method=f"{row.label} seed {seed}", progress=False)  # fmt: skip
-    scored = score(ctx["root"], pred, bench.camera, ctx["test"], ctx["jobs"])
+    scored = predict_and_score(row, weights, f"seed{seed}", f"seed {seed}", ctx)
     curve = loss_curve(run)
     return {
         "recipe": source.recipe,
@@ -339,19 +360,14 @@ def run_unit(row: Row, seed: int, ctx: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def checkpoint_path(store: Path, row: Row, seed: int) -> Path:
-    return store / row.key / f"seed{seed}-checkpoints.json"
-
-
 def run_checkpoints(row: Row, seed: int, ctx: dict[str, Any]) -> dict[str, Any] | None:
     """Score the kept checkpoints before the final weights of a trained unit (AP against iterations);
     ``None`` when this machine has none of that recipe's (the unit was trained elsewhere)."""
     from model_zoo.config import recipe_hash
-    from model_zoo.predict import predict_shards
     from model_zoo.train import CHECKPOINT_DIR
 
     config = unit_config(row, seed, ctx["overrides"], ctx["bench"], ctx["train"])
-    run = ctx["out"] / "runs" / row.recipe / f"seed{seed}"
+    run = run_folder(ctx, row.recipe, seed)
     marker = run / UNIT_NAME
     if not marker.is_file() or read_json(marker).get("recipe_hash") != recipe_hash(config):
         return None
@@ -360,13 +376,10 @@ def run_checkpoints(row: Row, seed: int, ctx: dict[str, Any]) -> dict[str, Any] 
         step = int(weights.stem.removeprefix("step_"))
         if step >= config.train.max_iters:  # the final weights: the unit itself
             continue
-        pred = ctx["out"] / "predictions" / row.key / f"seed{seed}-step{step}"
-        predict_shards(weights, ctx["shards"], pred, camera=ctx["bench"].camera, scenes=ctx["test"],
-                       root=ctx["root"], device="cpu", overwrite=True, method=f"{row.label} seed {seed} step {step}",
-                       progress=False)  # fmt: skip
-        scored = score(ctx["root"], pred, ctx["bench"].camera, ctx["test"], ctx["jobs"])
+        name = f"seed{seed}-step{step}"
+        scored = predict_and_score(row, weights, name, f"seed {seed} step {step}", ctx)
         points.append({"step": step, **{k: scored[k] for k in ("AP", "AP0.8", "AP0.4")}})
-        shutil.rmtree(pred)
+        shutil.rmtree(ctx["out"] / "predictions" / row.key / name)
     if not points:
         return None
     return {"recipe_hash": recipe_hash(config), "seed": seed, "points": points}
@@ -378,7 +391,6 @@ def run_untrained(row: Row, ctx: dict[str, Any]) -> dict[str, Any]:
 
     from model_zoo.checkpoint import Checkpoint, save_checkpoint
     from model_zoo.config import recipe_hash
-    from model_zoo.predict import predict_shards
     from model_zoo.registry import build_model
 
     source = ROW_BY_KEY[row.cd_of] if row.cd_of else row
@@ -388,11 +400,7 @@ def run_untrained(row: Row, ctx: dict[str, Any]) -> dict[str, Any]:
     weights = ctx["out"] / "runs" / source.recipe / "untrained.pt"
     save_checkpoint(weights, Checkpoint(model={k: v.detach().cpu() for k, v in model.state_dict().items()},
                                         config=config.to_dict(), config_hash=recipe_hash(config), step=0))  # fmt: skip
-    pred = ctx["out"] / "predictions" / row.key / "untrained"
-    predict_shards(weights, ctx["shards"], pred, camera=ctx["bench"].camera, scenes=ctx["test"], root=ctx["root"],
-                   collision_filter=row.cd_of is not None, device="cpu", overwrite=True,
-                   method=f"{row.label} untrained", progress=False)  # fmt: skip
-    scored = score(ctx["root"], pred, ctx["bench"].camera, ctx["test"], ctx["jobs"])
+    scored = predict_and_score(row, weights, "untrained", "untrained", ctx)
     return {"recipe_hash": recipe_hash(config), **scored}
 
 
@@ -416,8 +424,8 @@ def collect(
 
     collected = []
     for row in rows:
-        units = [read_json(p) for s in seeds if current(p := store / row.key / f"seed{s}.json", (row.key, s))]
-        untrained = store / row.key / "untrained.json"
+        units = [read_json(p) for s in seeds if current(p := unit_path(store, row.key, s), (row.key, s))]
+        untrained = unit_path(store, row.key, None)
         untrained_ok = current(untrained, (row.key, None))
         curves = {u["seed"]: read_json(p)["points"] for u in units
                   if current(p := checkpoint_path(store, row, u["seed"]), (row.key, u["seed"]))}  # fmt: skip
@@ -444,9 +452,9 @@ def collect(
 
 def iteration_table(units: list[dict[str, Any]], curves: dict[int, list[dict[str, Any]]]) -> list[dict[str, Any]]:
     """``[{"step": s, "AP": [one per seed]}, ...]`` over the steps every seed has, the final weights last."""
-    steps = sorted(set.intersection(*({p["step"] for p in curves[u["seed"]]} for u in units)))
-    table = [{"step": step, "AP": [next(p["AP"] for p in curves[u["seed"]] if p["step"] == step) for u in units]}
-             for step in steps]  # fmt: skip
+    by_step = [{p["step"]: p["AP"] for p in curves[u["seed"]]} for u in units]
+    steps = sorted(set.intersection(*(set(seed_curve) for seed_curve in by_step)))
+    table = [{"step": step, "AP": [seed_curve[step] for seed_curve in by_step]} for step in steps]
     return [*table, {"step": units[0]["iterations"], "AP": [u["AP"] for u in units]}]
 
 
@@ -546,7 +554,7 @@ def write_report(out: Path, store: Path, docs: Path, meta: dict[str, Any], rows:
     for row in rows:
         if row.cd_of:
             continue
-        curves = {f"seed {s}": read_json(store / row.key / f"seed{s}.json")["loss_curve"]
+        curves = {f"seed {s}": read_json(unit_path(store, row.key, s))["loss_curve"]
                   for s in seeds if (row.key, s) in reported}  # fmt: skip
         if curves:
             plot_curves(results / f"loss-{row.key}.png", f"{row.label} ({row.recipe}): training loss", curves)
@@ -685,11 +693,12 @@ def what_bounds(row: dict[str, Any], bound: float, schedule: dict[str, Any]) -> 
     before, last = table[-2], table[-1]
     every = all(y > x for x, y in zip(before["AP"], last["AP"], strict=True))
     flat = [f for f in row["loss_flattened"] if f is not None]
-    loss = "had flattened" if flat and all(flat) else "had not flattened" if flat else "is too short to judge"
+    still_falling = bool(flat) and not all(flat)
+    loss = "had not flattened" if still_falling else "had flattened" if flat else "is too short to judge"
     text = (f"What bounds it, measured (the table above): its mean AP went {'; '.join(parts)}; the last step "
             f"{'rose on every seed' if every else 'did not rise on every seed'}, and its loss {loss}; the labels "
             f"themselves score {bound:.2f}.")  # fmt: skip
-    if every and loss == "had not flattened":
+    if every and still_falling:
         train_s = [t for t in row["train_seconds"] if t is not None]
         cost = f" cost {mean(train_s) / 60:.0f} min a seed here (two units at a time on 2 cores)" if train_s else ""
         text += f" The schedule bounds it: {last['step']} iterations{cost}"
@@ -772,7 +781,7 @@ def main() -> int:
     stopped, units = False, 0
     if not args.report:
         for row, seed in plan:
-            path = store / row.key / ("untrained.json" if seed is None else f"seed{seed}.json")
+            path = unit_path(store, row.key, seed)
             if path.is_file():
                 stored = read_json(path).get("recipe_hash")
                 expected = unit_hash(row, seed, ctx)
@@ -809,8 +818,8 @@ def main() -> int:
                 continue
             for seed in args.seeds:
                 path, expected = checkpoint_path(store, row, seed), unit_hash(row, seed, ctx)
-                stored_unit = store / row.key / f"seed{seed}.json"
-                if not stored_unit.is_file() or (path.is_file() and read_json(path).get("recipe_hash") == expected):
+                measured = path.is_file() and read_json(path).get("recipe_hash") == expected
+                if measured or not unit_path(store, row.key, seed).is_file():
                     continue
                 t0 = time.perf_counter()
                 curve = run_checkpoints(row, seed, ctx)

@@ -19,9 +19,10 @@ TINY = ["--set", "data.scale=0.125", "--set", "train.max_iters=4", "--set", "tra
         "--set", "train.warmup_iters=0", "--set", "train.lr_steps=[]", "--set", "train.batch_size=2"]  # fmt: skip
 
 
-def launch(tiny_tree: Path, tiny_shards: Path, out: Path, docs: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+def launch(tiny_tree: Path, tiny_shards: Path, out: Path, docs: Path, *extra: str,
+           row: str = "ggcnn2") -> subprocess.CompletedProcess[str]:  # fmt: skip
     cmd = [sys.executable, str(SCRIPT), "--root", str(tiny_tree), "--shards", str(tiny_shards), "--out", str(out),
-           "--docs", str(docs), "--train-scenes", "0", "--test-scenes", "1", "--rows", "ggcnn2",
+           "--docs", str(docs), "--train-scenes", "0", "--test-scenes", "1", "--rows", row,
            *TINY, *extra]  # fmt: skip
     return subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
 
@@ -101,10 +102,8 @@ def test_zoo_results_writes_the_schema_and_resumes(tiny_tree: Path, tiny_shards:
 
 def test_zoo_results_scores_the_kept_checkpoints_of_dgcan(tiny_tree: Path, tiny_shards: Path, tmp_path: Path) -> None:
     out, docs = tmp_path / "run", tmp_path / "docs"
-    cmd = [sys.executable, str(SCRIPT), "--root", str(tiny_tree), "--shards", str(tiny_shards), "--out", str(out),
-           "--docs", str(docs), "--train-scenes", "0", "--test-scenes", "1", "--rows", "dgcan", "--seeds", "0",
-           *TINY, "--set", "train.checkpoint_every=2"]  # fmt: skip
-    done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    args = ("--seeds", "0", "--set", "train.checkpoint_every=2")
+    done = launch(tiny_tree, tiny_shards, out, docs, *args, row="dgcan")
     assert done.returncode == 0, done.stdout + done.stderr
     curve = json.loads((docs / "results" / "units" / "dgcan" / "seed0-checkpoints.json").read_text())
     assert [p["step"] for p in curve["points"]] == [2]  # step 4 is the final weights: the unit itself
@@ -115,13 +114,13 @@ def test_zoo_results_scores_the_kept_checkpoints_of_dgcan(tiny_tree: Path, tiny_
     assert "## AP against training iterations" in markdown and "| DGCAN (cpu): iteration | seed 0 | mean |" in markdown
     assert "from iteration 2 to 4" in markdown or ("DGCAN (cpu) mean AP" in markdown and ": reached" in markdown)
 
-    again = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    again = launch(tiny_tree, tiny_shards, out, docs, *args, row="dgcan")
     assert again.returncode == 0 and "checkpoints" not in again.stdout.split("label upper bound")[1]  # stored
 
     # another machine: no run folders, the stored curve is still reported; a missing one is said so
     shutil.rmtree(out)
     (docs / "results" / "units" / "dgcan" / "seed0-checkpoints.json").unlink()
-    elsewhere = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    elsewhere = launch(tiny_tree, tiny_shards, out, docs, *args, row="dgcan")
     assert elsewhere.returncode == 0, elsewhere.stderr
     assert "its AP against iterations is not measured here" in elsewhere.stdout
     (row,) = json.loads((docs / "results" / "cpu-benchmark.json").read_text())["rows"]
