@@ -33,6 +33,7 @@ parts; run the same command again to go on. ``--report`` (also done at the end o
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import itertools
 import json
@@ -302,17 +303,23 @@ def run_folder(ctx: dict[str, Any], recipe: str, seed: int) -> Path:
     return Path(ctx["out"]) / "runs" / recipe / f"seed{seed}"
 
 
-def predict_and_score(row: Row, weights: Path, name: str, what: str, ctx: dict[str, Any]) -> dict[str, Any]:
-    """Predict the test scenes with ``weights`` into ``OUT/predictions/<row>/<name>`` (with the
-    collision filter for a CD row) and score them; ``what`` names the weights in the submission."""
+def predict_and_score(row: Row, weights: Path, what: str, ctx: dict[str, Any], *,
+                      keep: str | None = None) -> dict[str, Any]:  # fmt: skip
+    """Predict the test scenes with ``weights`` (with the collision filter for a CD row) and score
+    them; ``what`` names the weights in the submission. ``keep``: the predictions stay in
+    ``OUT/predictions/<row>/<keep>`` (for the picture); otherwise they go to a folder of this
+    process's own, removed after scoring, so parts run side by side never share one."""
     from model_zoo.predict import predict_shards
 
-    pred = Path(ctx["out"]) / "predictions" / row.key / name
-    camera = ctx["bench"].camera
-    predict_shards(weights, ctx["shards"], pred, camera=camera, scenes=ctx["test"], root=ctx["root"],
-                   collision_filter=row.cd_of is not None, device="cpu", overwrite=True,
-                   method=f"{row.label} {what}", progress=False)  # fmt: skip
-    return score(ctx["root"], pred, camera, ctx["test"], ctx["jobs"])
+    folder = Path(ctx["out"]) / "predictions" / row.key
+    folder.mkdir(parents=True, exist_ok=True)
+    with contextlib.ExitStack() as stack:
+        pred = folder / keep if keep else Path(stack.enter_context(tempfile.TemporaryDirectory(dir=folder))) / "pred"
+        camera = ctx["bench"].camera
+        predict_shards(weights, ctx["shards"], pred, camera=camera, scenes=ctx["test"], root=ctx["root"],
+                       collision_filter=row.cd_of is not None, device="cpu", overwrite=True,
+                       method=f"{row.label} {what}", progress=False)  # fmt: skip
+        return score(ctx["root"], pred, camera, ctx["test"], ctx["jobs"])
 
 
 def run_unit(row: Row, seed: int, ctx: dict[str, Any]) -> dict[str, Any]:
@@ -344,7 +351,7 @@ def run_unit(row: Row, seed: int, ctx: dict[str, Any]) -> dict[str, Any]:
     weights = run / FINAL_NAME
     trained = read_json(timing) if timing.is_file() else {"train_seconds": None, "resumed": None}
     t1 = time.perf_counter()
-    scored = predict_and_score(row, weights, f"seed{seed}", f"seed {seed}", ctx)
+    scored = predict_and_score(row, weights, f"seed {seed}", ctx, keep=f"seed{seed}")
     curve = loss_curve(run)
     return {
         "recipe": source.recipe,
@@ -376,10 +383,8 @@ def run_checkpoints(row: Row, seed: int, ctx: dict[str, Any]) -> dict[str, Any] 
         step = int(weights.stem.removeprefix("step_"))
         if step >= config.train.max_iters:  # the final weights: the unit itself
             continue
-        name = f"seed{seed}-step{step}"
-        scored = predict_and_score(row, weights, name, f"seed {seed} step {step}", ctx)
+        scored = predict_and_score(row, weights, f"seed {seed} step {step}", ctx)
         points.append({"step": step, **{k: scored[k] for k in ("AP", "AP0.8", "AP0.4")}})
-        shutil.rmtree(ctx["out"] / "predictions" / row.key / name)
     if not points:
         return None
     return {"recipe_hash": recipe_hash(config), "seed": seed, "points": points}
@@ -400,7 +405,7 @@ def run_untrained(row: Row, ctx: dict[str, Any]) -> dict[str, Any]:
     weights = ctx["out"] / "runs" / source.recipe / "untrained.pt"
     save_checkpoint(weights, Checkpoint(model={k: v.detach().cpu() for k, v in model.state_dict().items()},
                                         config=config.to_dict(), config_hash=recipe_hash(config), step=0))  # fmt: skip
-    scored = predict_and_score(row, weights, "untrained", "untrained", ctx)
+    scored = predict_and_score(row, weights, "untrained", ctx)
     return {"recipe_hash": recipe_hash(config), **scored}
 
 

@@ -150,6 +150,19 @@ def test_the_label_bound_writes_a_folder_of_its_own(tiny_tree: Path, tiny_shards
     assert sorted(p.name for p in (out / "predictions").iterdir()) == ["labels"]  # its own folder is gone
 
 
+def test_the_untrained_unit_predicts_into_a_folder_of_its_own(tiny_tree: Path, tiny_shards: Path,
+                                                              tmp_path: Path) -> None:  # fmt: skip
+    # two parts of one row (seed 0 here, seed 1 there) both score the untrained weights first
+    out, docs = tmp_path / "run", tmp_path / "docs"
+    other = out / "predictions" / "ggcnn2" / "untrained"
+    other.mkdir(parents=True)
+    (other / "half-written.npy").write_bytes(b"another process's")
+    first = run(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "--max-minutes", "0")
+    assert "ggcnn2 untrained: AP" in first
+    assert (other / "half-written.npy").read_bytes() == b"another process's"
+    assert sorted(p.name for p in (out / "predictions" / "ggcnn2").iterdir()) == ["untrained"]
+
+
 def test_what_bounds_reads_the_schedule_from_the_measured_curve() -> None:
     zoo_results = import_script()
     schedule = {"lr_steps": [750], "lr_gamma": 0.1, "full_iterations": 64500}
