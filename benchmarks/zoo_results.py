@@ -18,9 +18,12 @@ bit for bit from the benchmark's commands; ``UNITS/dataset.json`` holds its labe
 run on data with other counts is refused).
 
 With ``--max-minutes`` it stops after the unit that crossed the budget, so the benchmark runs in
-parts; run the same command again to go on. ``--report`` (also done at the end of every run) writes
-``DOCS/results/cpu-benchmark.json``, the loss curves and a picture of predictions beside labels
-(``DOCS/results/*.png``) and ``DOCS/results.md`` from whatever units are stored.
+parts; run the same command again to go on. ``--rows`` and ``--seeds`` choose which units this run
+measures (two parts side by side on two cores, say), not what is reported: ``--report`` (also done at
+the end of every run) writes ``DOCS/results/cpu-benchmark.json``, the loss curves and a picture of
+predictions beside labels (``DOCS/results/*.png``, which unit it shows in
+``DOCS/results/predictions.json``) and ``DOCS/results.md`` for every row, from whatever units of the
+current recipes are stored.
 
     .venv/bin/python benchmarks/zoo_results.py [--out runs/cpu-benchmark] [--benchmark cpu-v1]
         [--rows dgcan ggcnn2 ...] [--seeds 0 1] [--max-minutes 90] [--report] [--docs docs]
@@ -39,6 +42,7 @@ import itertools
 import json
 import math
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -57,8 +61,8 @@ UNIT_NAME = "unit.json"
 #: AP points (percent) a trained row's worst seed must gain over its untrained weights to count as learned.
 UNTRAINED_MARGIN = 5.0
 
-#: In UNITS: which unit's predictions docs/results/predictions.png shows.
-PICTURE_NAME = "picture.json"
+#: Beside ``DOCS/results/predictions.png``: which unit's predictions it shows.
+PICTURE_NAME = "predictions.json"
 
 #: Rows whose kept checkpoints are scored too (``UNITS/<row>/seed<k>-checkpoints.json``): AP against
 #: training iterations, the measurement of whether the schedule or the data bounds the row.
@@ -543,8 +547,16 @@ def plot_curves(path: Path, title: str, curves: dict[str, list[list[float]]]) ->
     image.save(path)
 
 
+def stored_seeds(store: Path) -> set[int]:
+    """The seeds of the trained units in ``store`` (``<row>/seed<k>.json``, whatever their recipe)."""
+    return {int(m[1]) for p in store.glob("*/seed*.json") if (m := re.fullmatch(r"seed(\d+)\.json", p.name))}
+
+
 def write_report(out: Path, store: Path, docs: Path, meta: dict[str, Any], rows: list[Row], seeds: list[int],
                  hashes: dict[tuple[str, int | None], str]) -> dict[str, Any]:  # fmt: skip
+    """The report of ``rows`` at ``seeds`` from the units in ``store``. The picture shows the first
+    row (in ``rows``' order) with a unit whose predictions are on this machine, at its first seed; on a
+    machine without them it keeps the picture if ``DOCS/results/predictions.json`` says it is that unit's."""
     collected = collect(store, rows, seeds, hashes)
     data = {
         "benchmark": meta["benchmark"],
@@ -564,11 +576,9 @@ def write_report(out: Path, store: Path, docs: Path, meta: dict[str, Any], rows:
         if curves:
             plot_curves(results / f"loss-{row.key}.png", f"{row.label} ({row.recipe}): training loss", curves)
     picture = None
-    for key in ("dgcan", *[r.key for r in rows]):
-        if (key, seeds[0]) not in reported:
-            continue
-        pred = out / "predictions" / key / f"seed{seeds[0]}"
-        shown_unit = {"key": key, "seed": seeds[0], "recipe_hash": hashes[(key, seeds[0])]}
+    for key, seed in [(r["key"], r["seeds"][0]) for r in collected if r["seeds"]]:
+        pred = out / "predictions" / key / f"seed{seed}"
+        shown_unit = {"key": key, "seed": seed, "recipe_hash": hashes[(key, seed)]}
         if pred.is_dir():
             from graspnet_planar.shards import ShardReader, shard_name
             from model_zoo.demo import draw_predictions_beside_labels
@@ -578,11 +588,11 @@ def write_report(out: Path, store: Path, docs: Path, meta: dict[str, Any], rows:
                 view = next(iter(reader)).view
             image = draw_predictions_beside_labels(pred, meta["shards"], scene, camera, view)
             image.save(results / "predictions.png")  # type: ignore[attr-defined]
-            write_json(store / PICTURE_NAME, {**shown_unit, "scene": scene, "view": view})
+            write_json(results / PICTURE_NAME, {**shown_unit, "scene": scene, "view": view})
         # this machine lacks the unit's predictions (made elsewhere): keep its picture, if it is this unit's
-        drawn = read_json(store / PICTURE_NAME) if (store / PICTURE_NAME).is_file() else {}
+        drawn = read_json(results / PICTURE_NAME) if (results / PICTURE_NAME).is_file() else {}
         if (results / "predictions.png").is_file() and {k: drawn.get(k) for k in shown_unit} == shown_unit:
-            picture = (key, int(drawn["scene"]), int(drawn["view"]))
+            picture = (key, seed, int(drawn["scene"]), int(drawn["view"]))
             break
     (docs / "results.md").write_text(render_markdown(data, meta, picture, seeds), encoding="utf-8")
     return data
@@ -600,7 +610,7 @@ def number(value: float | None, digits: int = 2) -> str:
     return "—" if value is None else f"{value:.{digits}f}"
 
 
-def render_markdown(data: dict[str, Any], meta: dict[str, Any], picture: tuple[str, int, int] | None,
+def render_markdown(data: dict[str, Any], meta: dict[str, Any], picture: tuple[str, int, int, int] | None,
                     seeds: list[int]) -> str:  # fmt: skip
     bound = data["label_upper_bound"]["AP"]
     bench = data["benchmark"]
@@ -653,7 +663,7 @@ def render_markdown(data: dict[str, Any], meta: dict[str, Any], picture: tuple[s
             lines.append(f"![{r['row']} loss](results/loss-{r['key']}.png)")
     if picture:
         lines += ["", "## Predictions beside labels", "",
-                  f"`{picture[0]}` seed {seeds[0]}, scene {picture[1]} view {picture[2]}: the best 50 predictions "
+                  f"`{picture[0]}` seed {picture[1]}, scene {picture[2]} view {picture[3]}: the best 50 predictions "
                   "(left) and labels (right), coloured by score.", "",
                   "![predictions](results/predictions.png)"]  # fmt: skip
     curved = [r for r in data["rows"] if r.get("AP_by_iteration")]
@@ -835,8 +845,11 @@ def main() -> int:
                 write_json(path, curve)
                 print(f"{row.key} seed {seed}: checkpoints " + ", ".join(f"{p['step']}: AP {p['AP']:.2f}"
                       for p in curve["points"]) + f" ({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
-    hashes = {(row.key, seed): unit_hash(row, seed, ctx) for row in rows for seed in [None, *args.seeds]}
-    write_report(out, store, args.docs, meta, rows, args.seeds, hashes)
+    # the report is the whole benchmark's, whichever part this run measured: every row, every seed
+    # stored (units of another recipe are left out, with a line saying so)
+    seeds = sorted(set(args.seeds) | stored_seeds(store))
+    hashes = {(row.key, seed): unit_hash(row, seed, ctx) for row in ROWS for seed in [None, *seeds]}
+    write_report(out, store, args.docs, meta, list(ROWS), seeds, hashes)
     print(f"wrote {args.docs / 'results.md'} and {args.docs / 'results' / 'cpu-benchmark.json'}")
     if stopped:
         print(f"stopped after {args.max_minutes} minutes; run the same command again to go on")

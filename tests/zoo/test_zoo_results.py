@@ -27,6 +27,12 @@ def launch(tiny_tree: Path, tiny_shards: Path, out: Path, docs: Path, *extra: st
     return subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
 
 
+def reported(docs: Path, key: str) -> dict[str, Any]:
+    """Row ``key`` of the report in ``docs`` (the report lists every row of the benchmark)."""
+    data = json.loads((docs / "results" / "cpu-benchmark.json").read_text())
+    return next(r for r in data["rows"] if r["key"] == key)
+
+
 def run(tiny_tree: Path, tiny_shards: Path, out: Path, docs: Path, *extra: str) -> str:
     done = launch(tiny_tree, tiny_shards, out, docs, *extra)
     assert done.returncode == 0, done.stdout + done.stderr
@@ -50,7 +56,8 @@ def test_zoo_results_writes_the_schema_and_resumes(tiny_tree: Path, tiny_shards:
     assert data["benchmark"]["test_seen"]["views"] > 0 and data["benchmark"]["train"]["labels"] > 0
     assert data["benchmark"]["commands"]
     assert data["label_upper_bound"]["AP"] > 0
-    (row,) = data["rows"]
+    assert [r["key"] for r in data["rows"] if r["seeds"]] == ["ggcnn2"]  # the others: listed, not measured
+    row = reported(docs, "ggcnn2")
     assert row["recipe"] == "cpu_ggcnn2" and row["seeds"] == [0, 1] and row["iterations"] == 4
     for key in ("AP", "AP0.8", "AP0.4", "train_seconds"):
         assert len(row[key]) == 2, key
@@ -70,7 +77,7 @@ def test_zoo_results_writes_the_schema_and_resumes(tiny_tree: Path, tiny_shards:
     # aside, never reused or reported as the new one
     fourth = run(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "--set", "train.max_iters=5")
     assert fourth.count("training") == 1 and "moved to" in fourth
-    (five,) = json.loads((docs / "results" / "cpu-benchmark.json").read_text())["rows"]
+    five = reported(docs, "ggcnn2")
     assert five["iterations"] == 5 and five["seeds"] == [0]
     aside = [p.name for p in (units / "ggcnn2").iterdir()]
     assert any(name.startswith("seed0.") and name != "seed0.json" for name in aside), aside
@@ -79,7 +86,7 @@ def test_zoo_results_writes_the_schema_and_resumes(tiny_tree: Path, tiny_shards:
     # a report for yet another recipe shows none of the stored units (they are not its results)
     fifth = run(tiny_tree, tiny_shards, out, docs, "--seeds", "0", "--set", "train.max_iters=6", "--report")
     assert "training" not in fifth and "left out of the report" in fifth
-    (row,) = json.loads((docs / "results" / "cpu-benchmark.json").read_text())["rows"]
+    row = reported(docs, "ggcnn2")
     assert row["seeds"] == [] and row["untrained_AP"] is None
 
     # another machine: the run folder (weights, predictions) is gone, the units in docs are not
@@ -89,7 +96,7 @@ def test_zoo_results_writes_the_schema_and_resumes(tiny_tree: Path, tiny_shards:
     assert "training" not in elsewhere
     assert (docs / "results" / "predictions.png").read_bytes() == picture  # kept: it shows the same unit
     assert "## Predictions beside labels" in (docs / "results.md").read_text()
-    (again,) = json.loads((docs / "results" / "cpu-benchmark.json").read_text())["rows"]
+    again = reported(docs, "ggcnn2")
     assert again["AP"] == five["AP"] and again["seeds"] == [0]
 
     # units of other data are refused, not mixed in
@@ -107,7 +114,7 @@ def test_zoo_results_scores_the_kept_checkpoints_of_dgcan(tiny_tree: Path, tiny_
     assert done.returncode == 0, done.stdout + done.stderr
     curve = json.loads((docs / "results" / "units" / "dgcan" / "seed0-checkpoints.json").read_text())
     assert [p["step"] for p in curve["points"]] == [2]  # step 4 is the final weights: the unit itself
-    (row,) = json.loads((docs / "results" / "cpu-benchmark.json").read_text())["rows"]
+    row = reported(docs, "dgcan")
     assert [p["step"] for p in row["AP_by_iteration"]] == [2, 4]
     assert row["AP_by_iteration"][-1]["AP"] == row["AP"]
     markdown = (docs / "results.md").read_text()
@@ -117,14 +124,26 @@ def test_zoo_results_scores_the_kept_checkpoints_of_dgcan(tiny_tree: Path, tiny_
     again = launch(tiny_tree, tiny_shards, out, docs, *args, row="dgcan")
     assert again.returncode == 0 and "checkpoints" not in again.stdout.split("label upper bound")[1]  # stored
 
+    # a part of the benchmark (another row, another seed) measures only its units but reports them all,
+    # and leaves the picture on DGCAN's first seed, whichever docs folder it writes
+    shown = json.loads((docs / "results" / "predictions.json").read_text())
+    assert (shown["key"], shown["seed"]) == ("dgcan", 0)
+    for part_docs in (docs, tmp_path / "part-docs"):
+        part = launch(tiny_tree, tiny_shards, out, part_docs, "--set", "train.checkpoint_every=2", "--seeds", "1",
+                      "--units", str(docs / "results" / "units"))
+        assert part.returncode == 0, part.stdout + part.stderr
+        assert reported(part_docs, "ggcnn2")["seeds"] == [1] and reported(part_docs, "dgcan")["seeds"] == [0]
+        assert json.loads((part_docs / "results" / "predictions.json").read_text()) == shown
+        assert "`dgcan` seed 0, scene 1" in (part_docs / "results.md").read_text()
+    assert json.loads((docs / "results" / "predictions.json").read_text()) == shown
+
     # another machine: no run folders, the stored curve is still reported; a missing one is said so
     shutil.rmtree(out)
     (docs / "results" / "units" / "dgcan" / "seed0-checkpoints.json").unlink()
     elsewhere = launch(tiny_tree, tiny_shards, out, docs, *args, row="dgcan")
     assert elsewhere.returncode == 0, elsewhere.stderr
     assert "its AP against iterations is not measured here" in elsewhere.stdout
-    (row,) = json.loads((docs / "results" / "cpu-benchmark.json").read_text())["rows"]
-    assert row["AP_by_iteration"] is None
+    assert reported(docs, "dgcan")["AP_by_iteration"] is None
 
 
 def import_script() -> Any:
