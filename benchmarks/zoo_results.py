@@ -401,16 +401,20 @@ def run_untrained(row: Row, ctx: dict[str, Any]) -> dict[str, Any]:
     from model_zoo.checkpoint import Checkpoint, save_checkpoint
     from model_zoo.config import recipe_hash
     from model_zoo.registry import build_model
+    from model_zoo.train import make_dataset, resolve_depth_bins
 
     source = ROW_BY_KEY[row.cd_of] if row.cd_of else row
-    config = unit_config(source, 0, ctx["overrides"], ctx["bench"], ctx["train"])
+    recipe = unit_config(source, 0, ctx["overrides"], ctx["bench"], ctx["train"])
+    # the model training would start from: a depth range "from the training labels" resolved as
+    # zoo train resolves it (the unit keeps the recipe's own hash, like a trained unit)
+    config = resolve_depth_bins(recipe, make_dataset(recipe, ctx["shards"], train=True))
     torch.manual_seed(config.train.seed)
     model = build_model(config)
     weights = ctx["out"] / "runs" / source.recipe / "untrained.pt"
     save_checkpoint(weights, Checkpoint(model={k: v.detach().cpu() for k, v in model.state_dict().items()},
                                         config=config.to_dict(), config_hash=recipe_hash(config), step=0))  # fmt: skip
     scored = predict_and_score(row, weights, "untrained", ctx)
-    return {"recipe_hash": recipe_hash(config), **scored}
+    return {"recipe_hash": recipe_hash(recipe), **scored}
 
 
 # -- report --------------------------------------------------------------------------------------------

@@ -198,3 +198,23 @@ def test_what_bounds_reads_the_schedule_from_the_measured_curve() -> None:
     text = zoo_results.what_bounds(flat, 85.0, schedule)
     assert "did not rise on every seed" in text and "would not close the gap alone" in text and "had flattened" in text
     assert "not measured" in zoo_results.what_bounds({**rising, "AP_by_iteration": None}, 85.0, {})
+
+
+def test_the_untrained_unit_takes_the_depth_bins_from_the_training_labels(tiny_tree: Path, tiny_shards: Path,
+                                                                          tmp_path: Path) -> None:  # fmt: skip
+    # Classification's recipe asks for its depth-bin range "from the training labels", which zoo
+    # train resolves: its untrained weights must be the model training starts from (the unit could not
+    # build the model at all before)
+    from model_zoo.checkpoint import load_checkpoint
+    from model_zoo.train import latest_checkpoint
+
+    out, docs = tmp_path / "run", tmp_path / "docs"
+    done = launch(tiny_tree, tiny_shards, out, docs, "--seeds", "0", row="cls")
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "cls untrained: AP" in done.stdout and "cls seed 0: AP" in done.stdout
+    untrained = load_checkpoint(out / "runs" / "cpu_dgcan_cls" / "untrained.pt").config["model"]
+    trained = load_checkpoint(latest_checkpoint(out / "runs" / "cpu_dgcan_cls" / "seed0")).config["model"]
+    assert len(untrained["depth_bin_range"]) == 2 and untrained["depth_bin_range"] == trained["depth_bin_range"]
+    units = docs / "results" / "units" / "cls"
+    untrained_hash = json.loads((units / "untrained.json").read_text())["recipe_hash"]
+    assert untrained_hash == json.loads((units / "seed0.json").read_text())["recipe_hash"]  # the recipe's, unresolved
