@@ -396,20 +396,15 @@ def run_checkpoints(row: Row, seed: int, ctx: dict[str, Any]) -> dict[str, Any] 
 
 def run_untrained(row: Row, ctx: dict[str, Any]) -> dict[str, Any]:
     """Score the recipe's initial weights (seed 0): what the row reaches without learning."""
-    import torch
-
     from model_zoo.checkpoint import Checkpoint, save_checkpoint
     from model_zoo.config import recipe_hash
-    from model_zoo.registry import build_model
-    from model_zoo.train import make_dataset, resolve_depth_bins
+    from model_zoo.train import initial_model, make_dataset
 
     source = ROW_BY_KEY[row.cd_of] if row.cd_of else row
     recipe = unit_config(source, 0, ctx["overrides"], ctx["bench"], ctx["train"])
-    # the model training would start from: a depth range "from the training labels" resolved as
-    # zoo train resolves it (the unit keeps the recipe's own hash, like a trained unit)
-    config = resolve_depth_bins(recipe, make_dataset(recipe, ctx["shards"], train=True))
-    torch.manual_seed(config.train.seed)
-    model = build_model(config)
+    # the model training starts from (a depth range "from the training labels" resolved); the unit
+    # keeps the recipe's own hash, like a trained unit
+    config, model = initial_model(recipe, make_dataset(recipe, ctx["shards"], train=True))
     weights = ctx["out"] / "runs" / source.recipe / "untrained.pt"
     save_checkpoint(weights, Checkpoint(model={k: v.detach().cpu() for k, v in model.state_dict().items()},
                                         config=config.to_dict(), config_hash=recipe_hash(config), step=0))  # fmt: skip

@@ -314,6 +314,19 @@ def resolve_depth_bins(config: ZooConfig, dataset: Any) -> ZooConfig:
     return replace(config, model=model)
 
 
+def initial_model(config: ZooConfig, dataset: Any) -> tuple[ZooConfig, Any]:
+    """The model :func:`train` starts from, and the recipe it is built with: the depth-bin range
+    resolved from the training ``dataset`` (:func:`resolve_depth_bins`), torch seeded with
+    ``train.seed``, then :func:`model_zoo.registry.build_model` (on the CPU)."""
+    import torch
+
+    from model_zoo.registry import build_model
+
+    config = resolve_depth_bins(config, dataset)
+    torch.manual_seed(config.train.seed)
+    return config, build_model(config)
+
+
 def view_cache_dir(config: ZooConfig) -> Path | None:
     """The folder of ``data.view_cache`` (``None`` for ``off``)."""
     from model_zoo.data import default_view_cache
@@ -369,8 +382,6 @@ def train(
     import torch
     from tqdm import tqdm
 
-    from model_zoo.registry import build_model
-
     check_backbone_weights(config)
     out = Path(out)
     shards = Path(shards if shards is not None else config.data.shards)
@@ -396,10 +407,8 @@ def train(
         raise SourceDataError(
             f"{shards}: no training views (scenes {config.data.train_scenes}, cameras {', '.join(config.data.cameras)})"
         )
-    config = resolve_depth_bins(config, getattr(dataset, "dataset", dataset))  # _CachedViews wraps one
-
-    torch.manual_seed(t_cfg.seed)
-    model = build_model(config).to(device)
+    config, model = initial_model(config, getattr(dataset, "dataset", dataset))  # _CachedViews wraps one
+    model = model.to(device)
     optimizer = make_optimizer(model, t_cfg)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_factor(s, t_cfg))
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
