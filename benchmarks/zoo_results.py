@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime
+import fcntl
 import itertools
 import json
 import math
@@ -45,6 +46,7 @@ import os
 import re
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -175,24 +177,56 @@ def read_json(path: Path) -> Any:
 
 
 def make_data(bench: Benchmark, out: Path, jobs: int) -> tuple[Path, Path, list[str]]:
-    """Synthesize and build the benchmark under ``out`` unless done; returns (root, shards, commands)."""
+    """Synthesize and build the benchmark under ``out`` unless done; returns (root, shards, commands).
+
+    Parts started side by side on a fresh machine make the data once: the first holds
+    ``OUT/data.lock`` while it synthesizes and builds, the others wait for it and then find it done."""
     root, shards = out / "graspnet", out / "shards"
     synth = [*cli(), "synth", str(root), *bench.synth, "-j", str(jobs)]
     build = [*cli(), "build", str(root), "--camera", bench.camera, "--scenes",
              f"{bench.train_scenes},{bench.test_scenes}", "--out", str(shards), "-j", str(jobs)]  # fmt: skip
     commands = [shown(synth), shown(build)]
     done = out / "data.json"
-    if done.is_file() and read_json(done).get("commands") == commands:
-        return root, shards, commands
-    for cmd, marker in ((synth, root / ".synth-done"), (build, shards / "manifest.json")):
-        if marker.exists():
-            continue
-        print(f"$ {shown(cmd)}", flush=True)
-        subprocess.run(cmd, check=True)
-        if cmd is synth:
-            marker.touch()
-    write_json(done, {"commands": commands})
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "data.lock").open("a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"waiting for another run making the benchmark's data under {out} ...", flush=True)
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        if done.is_file() and read_json(done).get("commands") == commands:
+            return root, shards, commands
+        for cmd, marker in ((synth, root / ".synth-done"), (build, shards / "manifest.json")):
+            if marker.exists():
+                continue
+            print(f"$ {shown(cmd)}", flush=True)
+            run_stage(cmd)
+            if cmd is synth:
+                marker.touch()
+        write_json(done, {"commands": commands})
     return root, shards, commands
+
+
+def run_stage(cmd: list[str]) -> None:
+    """Run one stage's command in a process group of its own; if this process is stopped meanwhile
+    (Ctrl-C, an exception, or SIGTERM under :func:`exit_on_sigterm`), the whole group (the stage and
+    its pool workers) is killed with it rather than left writing the tree on its own."""
+    with subprocess.Popen(cmd, start_new_session=True) as proc:
+        try:
+            code = proc.wait()
+        except BaseException:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            raise
+    if code:
+        raise subprocess.CalledProcessError(code, cmd)
+
+
+def exit_on_sigterm() -> None:
+    """SIGTERM (``kill``, ``pkill``) ends this process with an exit (status 143), as Ctrl-C does with an
+    exception: a stage in flight is killed with it, and a training stops where it is (its newest
+    checkpoint is where the same command goes on)."""
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
 
 
 def dataset_summary(shards: Path, camera: str, train: list[int], test: list[int]) -> dict[str, Any]:
@@ -746,6 +780,7 @@ def main() -> int:
     parser.add_argument("--units", type=Path, default=None,
                         help="where the units' results live (default: DOCS/results/units, kept in git)")  # fmt: skip
     args = parser.parse_args()
+    exit_on_sigterm()
     store: Path = args.units if args.units is not None else args.docs / "results" / "units"
 
     from graspnet_planar.ranges import format_id_ranges, parse_id_ranges

@@ -218,3 +218,61 @@ def test_the_untrained_unit_takes_the_depth_bins_from_the_training_labels(tiny_t
     units = docs / "results" / "units" / "cls"
     untrained_hash = json.loads((units / "untrained.json").read_text())["recipe_hash"]
     assert untrained_hash == json.loads((units / "seed0.json").read_text())["recipe_hash"]  # the recipe's, unresolved
+
+
+#: A benchmark small enough to synthesize in a test (about 10 s): one object, two scenes of one view.
+TINY_BENCHMARK = ("Benchmark(name='tiny', synth=('--scenes', '0,1', '--views', '1', '--objects-per-scene', '1', "
+                  "'--num-objects', '1', '--label-density', 'tiny', '--camera', 'realsense', '--seed', '7'), "
+                  "train_scenes='0', test_scenes='1')")  # fmt: skip
+
+
+def script_snippet(code: str) -> list[str]:
+    """A Python command running ``code`` with benchmarks/zoo_results.py imported as ``z``."""
+    head = f"import sys; sys.path.insert(0, {str(SCRIPT.parent)!r}); import zoo_results as z"
+    return [sys.executable, "-c", f"{head}; from zoo_results import Benchmark; from pathlib import Path; {code}"]
+
+
+def test_parts_started_side_by_side_make_the_data_once(tmp_path: Path) -> None:
+    # two parts started at once on a fresh machine both synthesized into the same tree (the second
+    # rewriting files the first had built shards from): the second must wait for the first's data
+    out = tmp_path / "run"
+    cmd = script_snippet(f"print(z.make_data({TINY_BENCHMARK}, Path({str(out)!r}), 1)[2])")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    parts = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+             for _ in range(2)]  # fmt: skip
+    logs = [p.communicate(timeout=300)[0] for p in parts]
+    assert [p.returncode for p in parts] == [0, 0], logs
+    both = "".join(logs)
+    assert both.count("$ graspnet-planar synth") == 1 and both.count("$ graspnet-planar build") == 1, both
+    assert (out / "shards" / "manifest.json").is_file() and (out / "graspnet" / ".synth-done").is_file()
+    assert json.loads((out / "data.json").read_text())["commands"][0].startswith("graspnet-planar synth")
+
+
+def alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state not in ("Z", "X")
+
+
+def test_a_stopped_run_stops_its_stage_and_the_stage_workers(tmp_path: Path) -> None:
+    # `pkill -f zoo_results` once left its synth running on its own, rewriting the tree for minutes
+    import signal
+    import time
+
+    stage = ("import os, subprocess, sys, time; "
+             "w = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(120)']); "
+             "print(os.getpid(), w.pid, flush=True); time.sleep(120)")  # fmt: skip
+    cmd = script_snippet(f"z.exit_on_sigterm(); z.run_stage([sys.executable, '-c', {stage!r}])")
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as run_:
+        assert run_.stdout is not None and run_.stderr is not None
+        pids = [int(p) for p in run_.stdout.readline().split()]
+        assert len(pids) == 2 and all(alive(p) for p in pids), run_.stderr.read()
+        run_.send_signal(signal.SIGTERM)
+        assert run_.wait(timeout=30) == 128 + signal.SIGTERM
+    deadline = time.monotonic() + 10
+    while any(alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(p) for p in pids), f"still running after the run stopped: {[p for p in pids if alive(p)]}"
