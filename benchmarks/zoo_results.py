@@ -200,32 +200,18 @@ def make_data(bench: Benchmark, out: Path, jobs: int) -> tuple[Path, Path, list[
             if marker.exists():
                 continue
             print(f"$ {shown(cmd)}", flush=True)
-            run_stage(cmd)
+            subprocess.run(cmd, check=True)  # killed if this run stops (see exit_on_sigterm)
             if cmd is synth:
                 marker.touch()
         write_json(done, {"commands": commands})
     return root, shards, commands
 
 
-def run_stage(cmd: list[str]) -> None:
-    """Run one stage's command in a process group of its own; if this process is stopped meanwhile
-    (Ctrl-C, an exception, or SIGTERM under :func:`exit_on_sigterm`), the whole group (the stage and
-    its pool workers) is killed with it rather than left writing the tree on its own."""
-    with subprocess.Popen(cmd, start_new_session=True) as proc:
-        try:
-            code = proc.wait()
-        except BaseException:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            raise
-    if code:
-        raise subprocess.CalledProcessError(code, cmd)
-
-
 def exit_on_sigterm() -> None:
     """SIGTERM (``kill``, ``pkill``) ends this process with an exit (status 143), as Ctrl-C does with an
-    exception: a stage in flight is killed with it, and a training stops where it is (its newest
-    checkpoint is where the same command goes on)."""
+    exception, rather than at once: ``subprocess.run`` then kills a synth/build stage in flight
+    (their pool workers end with them, :func:`graspnet_planar.executors.watch_parent`), and a
+    training stops where it is (its newest checkpoint is where the same command goes on)."""
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
 
 

@@ -262,10 +262,13 @@ def test_a_stopped_run_stops_its_stage_and_the_stage_workers(tmp_path: Path) -> 
     import signal
     import time
 
-    stage = ("import os, subprocess, sys, time; "
-             "w = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(120)']); "
-             "print(os.getpid(), w.pid, flush=True); time.sleep(120)")  # fmt: skip
-    cmd = script_snippet(f"z.exit_on_sigterm(); z.run_stage([sys.executable, '-c', {stage!r}])")
+    # a stage with a pool worker of its own, as synth and build have with -j
+    stage = ("import os, time\n"
+             "from graspnet_planar.executors import make_executor\n"
+             "with make_executor('local', jobs=1) as pool:\n"
+             "    print(os.getpid(), pool.submit(os.getpid).result(), flush=True)\n"
+             "    pool.submit(time.sleep, 120); time.sleep(120)\n")  # fmt: skip
+    cmd = script_snippet(f"z.exit_on_sigterm(); import subprocess; subprocess.run([sys.executable, '-c', {stage!r}])")
     with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as run_:
         assert run_.stdout is not None and run_.stderr is not None
         pids = [int(p) for p in run_.stdout.readline().split()]
